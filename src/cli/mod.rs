@@ -1,0 +1,63 @@
+//! Command-line interface: `main` parses, [`run`] dispatches to one file per
+//! subcommand, and the error chain is printed once.
+//!
+//! Exit codes (SPEC): 0 everything done; 1 finished, but some inputs were skipped
+//! (each named on stderr); 2 failed, nothing the user had was changed.
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// What a subcommand that did not fail reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Everything was done.
+    Done,
+    /// Finished, but some inputs were skipped (each already named on stderr).
+    Partial,
+}
+
+const EXAMPLES: &str = "\
+Examples:
+  tiepoint model_convert --input_path sparse/0 --output_path sparse_txt --output_type TXT
+  tiepoint model_stats --input_path sparse/0 --format json
+";
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "tiepoint",
+    version,
+    about = "Detector-free matching and post-mapper refinement for COLMAP",
+    after_help = EXAMPLES
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
+    match cli.command {}
+}
+
+/// The binary's entry point: parse, run, map the outcome to SPEC's exit codes.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) => {
+            let code = if err.use_stderr() { 2 } else { 0 };
+            let _ = err.print();
+            return ExitCode::from(code);
+        }
+    };
+    match run(cli) {
+        Ok(Outcome::Done) => ExitCode::SUCCESS,
+        Ok(Outcome::Partial) => ExitCode::from(1),
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,15 @@
+//! tiepoint: detector-free matching and post-mapper refinement for COLMAP.
+//!
+//! Layers, bottom to top (dependencies point downward):
+//! - [`util`]: small shared helpers (seeded RNG, atomic folder writes).
+//! - [`colmap`]: COLMAP's database and sparse-model formats, camera models.
+//! - [`geometry`]: rigid transforms, two-view estimators, triangulation, alignment.
+//! - [`synthetic`]: seeded scenes with exact ground truth for tests and benchmarks.
+//! - [`eval`]: the paper's metrics against ground truth.
+//! - [`cli`]: one file per subcommand.
+pub mod cli;
+pub mod colmap;
+pub mod eval;
+pub mod geometry;
+pub mod synthetic;
+pub mod util;
