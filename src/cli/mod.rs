@@ -7,6 +7,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod model_convert;
+pub mod model_stats;
+
 /// What a subcommand that did not fail reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -35,11 +38,19 @@ pub struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    #[command(name = "model_convert")]
+    ModelConvert(model_convert::ModelConvertArgs),
+    #[command(name = "model_stats")]
+    ModelStats(model_stats::ModelStatsArgs),
+}
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
-    match cli.command {}
+    match cli.command {
+        Command::ModelConvert(args) => model_convert::run(args),
+        Command::ModelStats(args) => model_stats::run(args),
+    }
 }
 
 /// The binary's entry point: parse, run, map the outcome to SPEC's exit codes.

@@ -1,2 +1,3 @@
 //! Small shared helpers.
+pub mod fs;
 pub mod rng;
