@@ -217,7 +217,7 @@ impl ModelStats {
         };
         let mut s = format!(
             "Cameras: {}\nImages: {}\nRegistered images: {}\nPoints: {}\nObservations: {}\n\
-             Mean track length: {:.6}\nMean observation per image: {:.6}\n\
+             Mean track length: {:.6}\nMean observations per image: {:.6}\n\
              Mean reprojection error: {:.6}px\nMean reprojection error (recomputed): {}\n",
             self.num_cameras,
             self.num_images,
