@@ -103,8 +103,8 @@ pub enum ModelError {
         available: usize,
     },
     #[error(
-        "{}: impossible {what} count {count} at offset {offset}: the {available} bytes left \
-         hold at most {max}",
+        "{}: truncated or corrupt: {what} count {count} at offset {offset} is impossible, \
+         the {available} bytes left hold at most {max}",
         path.display()
     )]
     ImpossibleCount {
