@@ -1,0 +1,143 @@
+//! Model I/O without COLMAP where possible: format detection, exact text round trip,
+//! deterministic bytes, `rigs`/`frames` files kept through a conversion, and the text
+//! header comments compared with what COLMAP 3.8 writes (when `colmap` is installed).
+mod model_support;
+
+use model_support::{path_str, run_colmap, synthetic_model, tiepoint};
+use tiepoint::colmap::camera_models::ALL_MODELS;
+use tiepoint::colmap::model::{detect_format, read_model, read_model_as, write_model, ModelFormat};
+
+#[test]
+fn text_round_trip_is_exact_and_output_deterministic() {
+    let root = tempfile::tempdir().unwrap();
+    let rec = synthetic_model(21, &ALL_MODELS[..11], 11, 50, 0.5);
+    for format in [ModelFormat::Binary, ModelFormat::Text] {
+        let a = root.path().join(format!("a_{}", format.extension()));
+        let b = root.path().join(format!("b_{}", format.extension()));
+        write_model(&rec, &a, format, false).unwrap();
+        write_model(&read_model(&a).unwrap(), &b, format, false).unwrap();
+        assert_eq!(detect_format(&a).unwrap(), format);
+        assert_eq!(read_model(&a).unwrap(), rec);
+        for name in format.file_names() {
+            assert_eq!(
+                std::fs::read(a.join(&name)).unwrap(),
+                std::fs::read(b.join(&name)).unwrap(),
+                "{name}"
+            );
+        }
+    }
+    // Ids ascend in the text files.
+    let text = std::fs::read_to_string(root.path().join("a_txt/cameras.txt")).unwrap();
+    let ids: Vec<u32> = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| l.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(ids, (1..=11).collect::<Vec<_>>());
+}
+
+#[test]
+fn binary_is_preferred_when_both_formats_exist() {
+    let root = tempfile::tempdir().unwrap();
+    let dir = root.path().join("m");
+    let rec = synthetic_model(22, &ALL_MODELS[..1], 2, 10, 0.5);
+    write_model(&rec, &dir, ModelFormat::Binary, false).unwrap();
+    let mut other = rec.clone();
+    other.points3d.clear();
+    tiepoint::colmap::model::text::write_text(&other, &dir).unwrap();
+    assert_eq!(detect_format(&dir).unwrap(), ModelFormat::Binary);
+    assert_eq!(read_model(&dir).unwrap(), rec);
+    assert_eq!(read_model_as(&dir, ModelFormat::Text).unwrap(), other);
+}
+
+#[test]
+fn rigs_and_frames_files_are_kept() {
+    let root = tempfile::tempdir().unwrap();
+    let dir = root.path().join("m");
+    let rec = synthetic_model(23, &ALL_MODELS[..2], 2, 10, 0.5);
+    write_model(&rec, &dir, ModelFormat::Binary, false).unwrap();
+    let rigs: Vec<u8> = (0..=255u8).collect();
+    std::fs::write(dir.join("rigs.bin"), &rigs).unwrap();
+    std::fs::write(dir.join("frames.bin"), b"\x01\x00\x00\x00frames").unwrap();
+    let read = read_model(&dir).unwrap();
+    assert_eq!(
+        read.extra_files.keys().collect::<Vec<_>>(),
+        ["frames.bin", "rigs.bin"]
+    );
+    for ty in ["BIN", "TXT"] {
+        let out = root.path().join(format!("out_{ty}"));
+        let res = tiepoint(&[
+            "model_convert",
+            "--input_path",
+            path_str(&dir),
+            "--output_path",
+            path_str(&out),
+            "--output_type",
+            ty,
+        ]);
+        assert!(
+            res.status.success(),
+            "{}",
+            String::from_utf8_lossy(&res.stderr)
+        );
+        assert_eq!(std::fs::read(out.join("rigs.bin")).unwrap(), rigs);
+        assert_eq!(
+            std::fs::read(out.join("frames.bin")).unwrap(),
+            b"\x01\x00\x00\x00frames"
+        );
+        // An output holding extra files can itself be overwritten.
+        let res = tiepoint(&[
+            "model_convert",
+            "--input_path",
+            path_str(&dir),
+            "--output_path",
+            path_str(&out),
+            "--output_type",
+            ty,
+            "--overwrite",
+        ]);
+        assert!(
+            res.status.success(),
+            "{}",
+            String::from_utf8_lossy(&res.stderr)
+        );
+    }
+}
+
+#[test]
+fn text_header_comments_match_colmap() {
+    let Some(colmap) = model_support::colmap() else {
+        return;
+    };
+    let root = tempfile::tempdir().unwrap();
+    let ours = root.path().join("ours");
+    let rec = synthetic_model(24, &ALL_MODELS[..3], 3, 20, 0.5);
+    write_model(&rec, &ours, ModelFormat::Text, false).unwrap();
+    let theirs = root.path().join("theirs");
+    std::fs::create_dir(&theirs).unwrap();
+    run_colmap(
+        &colmap,
+        &[
+            "model_converter",
+            "--input_path",
+            path_str(&ours),
+            "--output_path",
+            path_str(&theirs),
+            "--output_type",
+            "TXT",
+        ],
+    );
+    for name in ModelFormat::Text.file_names() {
+        let comments = |dir: &std::path::Path| -> Vec<String> {
+            std::fs::read_to_string(dir.join(&name))
+                .unwrap()
+                .lines()
+                .filter(|l| l.starts_with('#'))
+                // The last header line holds counts and means; compare only up to the
+                // first number's formatting (COLMAP prints 6 significant digits).
+                .map(|l| l.split(": ").next().unwrap().to_string())
+                .collect()
+        };
+        assert_eq!(comments(&ours), comments(&theirs), "{name}");
+    }
+}
