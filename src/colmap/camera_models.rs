@@ -738,4 +738,126 @@ mod tests {
             );
         }
     }
+
+    /// A forward-mode dual number, enough to show the generic math differentiates.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    struct Dual {
+        v: f64,
+        d: f64,
+    }
+
+    impl PartialOrd for Dual {
+        fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+            self.v.partial_cmp(&other.v)
+        }
+    }
+    impl Add for Dual {
+        type Output = Self;
+        fn add(self, o: Self) -> Self {
+            Dual {
+                v: self.v + o.v,
+                d: self.d + o.d,
+            }
+        }
+    }
+    impl Sub for Dual {
+        type Output = Self;
+        fn sub(self, o: Self) -> Self {
+            Dual {
+                v: self.v - o.v,
+                d: self.d - o.d,
+            }
+        }
+    }
+    impl Mul for Dual {
+        type Output = Self;
+        fn mul(self, o: Self) -> Self {
+            Dual {
+                v: self.v * o.v,
+                d: self.d * o.v + self.v * o.d,
+            }
+        }
+    }
+    impl Div for Dual {
+        type Output = Self;
+        fn div(self, o: Self) -> Self {
+            Dual {
+                v: self.v / o.v,
+                d: (self.d * o.v - self.v * o.d) / (o.v * o.v),
+            }
+        }
+    }
+    impl Neg for Dual {
+        type Output = Self;
+        fn neg(self) -> Self {
+            Dual {
+                v: -self.v,
+                d: -self.d,
+            }
+        }
+    }
+    impl Real for Dual {
+        fn from_f64(v: f64) -> Self {
+            Dual { v, d: 0.0 }
+        }
+        fn sqrt(self) -> Self {
+            let s = self.v.sqrt();
+            Dual {
+                v: s,
+                d: self.d / (2.0 * s),
+            }
+        }
+        fn atan(self) -> Self {
+            Dual {
+                v: self.v.atan(),
+                d: self.d / (1.0 + self.v * self.v),
+            }
+        }
+        fn tan(self) -> Self {
+            let t = self.v.tan();
+            Dual {
+                v: t,
+                d: self.d * (1.0 + t * t),
+            }
+        }
+        fn sin(self) -> Self {
+            Dual {
+                v: self.v.sin(),
+                d: self.d * self.v.cos(),
+            }
+        }
+        fn cos(self) -> Self {
+            Dual {
+                v: self.v.cos(),
+                d: -self.d * self.v.sin(),
+            }
+        }
+    }
+
+    #[test]
+    fn generic_projection_differentiates_like_finite_differences() {
+        for model in ALL_MODELS
+            .iter()
+            .copied()
+            .filter(|m| m.known_to_colmap_3_8())
+        {
+            let params = example_params(model);
+            let dual_params: Vec<Dual> = params.iter().map(|&p| Dual::from_f64(p)).collect();
+            let (u, v) = (0.21, -0.13);
+            let xy = model
+                .img_from_cam_generic(&dual_params, [Dual { v: u, d: 1.0 }, Dual::from_f64(v)])
+                .unwrap();
+            let h = 1e-6;
+            let plus = model.img_from_cam(&params, [u + h, v]).unwrap();
+            let minus = model.img_from_cam(&params, [u - h, v]).unwrap();
+            for k in 0..2 {
+                let numeric = (plus[k] - minus[k]) / (2.0 * h);
+                assert!(
+                    (xy[k].d - numeric).abs() < 1e-4 * numeric.abs().max(1.0),
+                    "{model}: d/du[{k}] dual {} vs numeric {numeric}",
+                    xy[k].d
+                );
+            }
+        }
+    }
 }
