@@ -7,8 +7,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector2, Vector3};
-use tiepoint::colmap::{Camera, CameraModel, Image, Point3D, Reconstruction, TrackElement};
-use tiepoint::eval::cloud::{cloud_to_cloud, read_ply_points, read_ply_points_from};
+use tiepoint::colmap::{
+    Camera, CameraModel, Image, Point2D, Point3D, Reconstruction, TrackElement,
+};
+use tiepoint::eval::cloud::cloud_to_cloud;
 use tiepoint::eval::gt::{
     detect_layout, from_reconstruction, parse_middlebury, parse_strecha_camera,
     read_strecha_folder, GroundTruth, GtCamera, GtFormat, GtLayout,
@@ -52,6 +54,7 @@ fn gt_camera(name: &str, cam_from_world: Rigid3) -> GtCamera {
         cam_from_world,
         calibration: Matrix3::new(F, 0.0, 512.5, 0.0, F, 384.5, 0.0, 0.0, 1.0),
         size: Some([1024, 768]),
+        colmap_camera: None,
     }
 }
 
@@ -252,7 +255,19 @@ fn model_errors_of_perturbed_cameras_under_a_known_similarity() {
         cameras: gt_cameras,
     };
     let mut model = model_with_cameras(&model_poses);
-    // Two 3D points: tracks of length 3 and 2, stored errors 0.5 and 1.0 px.
+    // Two 3D points: point 1 seen by images 1-3 (their keypoint 0), point 2 by images
+    // 1-2 (keypoint 1); stored errors 0.5 and 1.0 px. 5 observations.
+    for (image_id, ids) in [(1u32, vec![1u64, 2]), (2, vec![1, 2]), (3, vec![1])] {
+        if let Some(image) = model.images.get_mut(&image_id) {
+            image.points2d = ids
+                .iter()
+                .map(|id| Point2D {
+                    xy: [10.0, 10.0],
+                    point3d_id: Some(*id),
+                })
+                .collect();
+        }
+    }
     for (id, len, err) in [(1u64, 3u32, 0.5), (2, 2, 1.0)] {
         model.points3d.insert(
             id,
@@ -264,7 +279,7 @@ fn model_errors_of_perturbed_cameras_under_a_known_similarity() {
                 track: (1..=len)
                     .map(|image_id| TrackElement {
                         image_id,
-                        point2d_idx: 0,
+                        point2d_idx: id as u32 - 1,
                     })
                     .collect(),
             },
@@ -290,12 +305,12 @@ fn model_errors_of_perturbed_cameras_under_a_known_similarity() {
     );
     assert!(close(report.rotation_error_deg.mean, 0.5, 1e-6));
     assert!(close(report.rotation_error_deg.median, 0.0, 1e-6));
-    assert_eq!(report.statistics.registered_images, 5);
+    assert_eq!(report.statistics.num_registered_images, 5);
     assert_eq!(report.statistics.num_points3d, 2);
     assert_eq!(report.statistics.num_observations, 5);
     assert!(close(report.statistics.mean_track_length, 2.5, 1e-12));
     assert!(close(
-        report.statistics.mean_reprojection_error.unwrap(),
+        report.statistics.mean_reprojection_error,
         0.75,
         1e-12
     ));
@@ -333,33 +348,6 @@ fn cloud_distances_of_points_at_known_offsets_from_a_grid() {
     let mid = cloud_to_cloud(&[[0.5, 0.5, 0.0]], &reference).unwrap();
     assert!(close(mid.mean, 0.5f64.sqrt(), 1e-12));
     assert!(cloud_to_cloud(&points, &[]).is_err());
-}
-
-#[test]
-fn ply_reader_reads_ascii_and_binary_vertices() {
-    let dir = tempfile::tempdir().unwrap();
-    let ascii = "ply\nformat ascii 1.0\ncomment hand written\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n1 2 3 255\n-4.5 0 6.25 0\n";
-    let path = dir.path().join("a.ply");
-    std::fs::write(&path, ascii).unwrap();
-    assert_eq!(
-        read_ply_points(&path).unwrap(),
-        vec![[1.0, 2.0, 3.0], [-4.5, 0.0, 6.25]]
-    );
-    // Binary little endian: double x, uchar flag, double y, double z.
-    let mut bytes = b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty double x\nproperty uchar flag\nproperty double y\nproperty double z\nend_header\n".to_vec();
-    for (x, y, z) in [(0.5f64, -1.0f64, 2.0f64), (7.0, 8.0, 9.0)] {
-        bytes.extend_from_slice(&x.to_le_bytes());
-        bytes.push(1);
-        bytes.extend_from_slice(&y.to_le_bytes());
-        bytes.extend_from_slice(&z.to_le_bytes());
-    }
-    let points = read_ply_points_from(Path::new("b.ply"), &bytes[..]).unwrap();
-    assert_eq!(points, vec![[0.5, -1.0, 2.0], [7.0, 8.0, 9.0]]);
-    // Truncated: the error names the file.
-    let err = read_ply_points_from(Path::new("cut.ply"), &bytes[..bytes.len() - 3]).unwrap_err();
-    assert!(err.to_string().contains("cut.ply"), "{err}");
-    let err = read_ply_points_from(Path::new("x.ply"), &b"solid\n"[..]).unwrap_err();
-    assert!(err.to_string().contains("x.ply"));
 }
 
 const STRECHA: &str = "2759.48 0 1520.69 \n0 2764.16 1006.81 \n0 0 1 \n0 0 0\n-0.0552 0.132982 0.98958 \n0.998433 0.0164966 0.0534769 \n-0.00921322 0.990981 -0.133684 \n-6.71999 -14.2551 0.279539 \n3072 2048\n";
@@ -444,6 +432,8 @@ fn colmap_model_as_ground_truth_keeps_its_calibration() {
         cam.calibration,
         Matrix3::new(100.0, 0.0, 50.0, 0.0, 100.0, 50.0, 0.0, 0.0, 1.0)
     );
+    // A distorted camera: normalisation removes the distortion (COLMAP's SIMPLE_RADIAL:
+    // u_d = u (1 + k r²)); a pixel made from u = (0.1, -0.2) with k = 0.1 returns to it.
     let mut distorted = model.clone();
     distorted.cameras.insert(
         1,
@@ -455,9 +445,18 @@ fn colmap_model_as_ground_truth_keeps_its_calibration() {
             params: vec![100.0, 50.0, 50.0, 0.1],
         },
     );
-    let err = from_reconstruction(Path::new("gt_model"), &distorted).unwrap_err();
+    let gt = from_reconstruction(Path::new("gt_model"), &distorted).unwrap();
+    let (u, v) = (0.1, -0.2);
+    let factor = 1.0 + 0.1 * (u * u + v * v);
+    let pixel = Vector2::new(100.0 * u * factor + 50.0, 100.0 * v * factor + 50.0);
+    let n = gt.cameras["a.jpg"].normalize(&pixel).unwrap();
+    assert!((n - Vector2::new(u, v)).norm() < 1e-9, "{n}");
+    let mut unknown = model.clone();
+    unknown.cameras.get_mut(&1).unwrap().model = CameraModel::Eucm;
+    unknown.cameras.get_mut(&1).unwrap().params = vec![1.0; 6];
+    let err = from_reconstruction(Path::new("gt_model"), &unknown).unwrap_err();
     assert!(
-        err.to_string().contains("a.jpg") && err.to_string().contains("SIMPLE_RADIAL"),
+        err.to_string().contains("a.jpg") && err.to_string().contains("EUCM"),
         "{err}"
     );
 }

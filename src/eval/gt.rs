@@ -12,8 +12,9 @@
 //!   `x ~ K (R X + t)`): also assumed to have pixel centres at integer coordinates
 //!   (+0.5 on the principal point); image size unknown.
 //! - COLMAP model: the cameras are used as they are (already in COLMAP's convention);
-//!   only models without distortion (SIMPLE_PINHOLE, PINHOLE, and the radial models
-//!   with all distortion terms zero) are accepted, so that normalisation is `K^-1 x`.
+//!   any model COLMAP 3.8 knows (ids 0–10): normalisation goes through the model's
+//!   `cam_from_img` (distortion removed); `calibration` holds its focal lengths and
+//!   principal point.
 //! - Rotations read from text are checked to be orthonormal within 1e-3, then
 //!   projected onto the nearest rotation.
 use std::collections::BTreeMap;
@@ -64,11 +65,18 @@ pub struct GtCamera {
     pub calibration: Matrix3<f64>,
     /// Image size in pixels, when the source gives it.
     pub size: Option<[u64; 2]>,
+    /// A COLMAP camera (model, parameters) whose `cam_from_img` normalises pixels
+    /// (distortion removed); `None`: normalisation is `calibration^-1 x`.
+    pub colmap_camera: Option<(CameraModel, Vec<f64>)>,
 }
 
 impl GtCamera {
     /// Normalised camera-plane coordinates `K^-1 x` of a pixel in COLMAP's convention.
     pub fn normalize(&self, pixel: &Vector2<f64>) -> Option<Vector2<f64>> {
+        if let Some((model, params)) = &self.colmap_camera {
+            let [x, y] = model.cam_from_img(params, [pixel.x, pixel.y]).ok()?;
+            return (x.is_finite() && y.is_finite()).then(|| Vector2::new(x, y));
+        }
         let h = self.calibration.try_inverse()? * Vector3::new(pixel.x, pixel.y, 1.0);
         (h.z != 0.0).then(|| Vector2::new(h.x / h.z, h.y / h.z))
     }
@@ -194,6 +202,7 @@ pub fn parse_strecha_camera(path: &Path, name: &str, text: &str) -> Result<GtCam
         cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
         calibration: calibration_integer_centres_to_colmap(&k),
         size: Some([w as u64, h as u64]),
+        colmap_camera: None,
     })
 }
 
@@ -271,6 +280,7 @@ pub fn parse_middlebury(path: &Path, text: &str) -> Result<GroundTruth, GtError>
             ),
             calibration: calibration_integer_centres_to_colmap(&k),
             size: None,
+            colmap_camera: None,
         };
         if cameras.insert(name.clone(), camera).is_some() {
             return Err(GtError::DuplicateName {
@@ -320,23 +330,19 @@ pub fn from_reconstruction(path: &Path, model: &Reconstruction) -> Result<Ground
                 camera.model.num_params()
             )));
         }
-        let (fx, fy, cx, cy) = match camera.model {
-            CameraModel::SimplePinhole => (p[0], p[0], p[1], p[2]),
-            CameraModel::Pinhole => (p[0], p[1], p[2], p[3]),
-            CameraModel::SimpleRadial | CameraModel::Radial if p[3..].iter().all(|d| *d == 0.0) => {
-                (p[0], p[0], p[1], p[2])
-            }
-            CameraModel::OpenCv | CameraModel::FullOpenCv if p[4..].iter().all(|d| *d == 0.0) => {
-                (p[0], p[1], p[2], p[3])
-            }
-            other => {
-                return Err(bad(format!(
-                    "camera {} ({}) has distortion; ground truth needs an undistorted camera",
-                    camera.camera_id,
-                    other.name()
-                )))
-            }
-        };
+        if !camera.model.known_to_colmap_3_8() {
+            return Err(bad(format!(
+                "camera {} has model {}, which COLMAP 3.8 cannot project",
+                camera.camera_id,
+                camera.model.name()
+            )));
+        }
+        let index_error = |e: crate::colmap::camera_models::CameraModelError| bad(e.to_string());
+        let focal = camera.model.focal_length_idxs().map_err(index_error)?;
+        let principal = camera.model.principal_point_idxs().map_err(index_error)?;
+        let fx = p[focal[0]];
+        let fy = p[*focal.last().unwrap_or(&focal[0])];
+        let (cx, cy) = (p[principal[0]], p[principal[1]]);
         let k = Matrix3::new(fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0);
         check_calibration(path, &image.name, &k)?;
         let gt = GtCamera {
@@ -344,6 +350,7 @@ pub fn from_reconstruction(path: &Path, model: &Reconstruction) -> Result<Ground
             cam_from_world: Rigid3::from_colmap(image.qvec, image.tvec),
             calibration: k,
             size: Some([camera.width, camera.height]),
+            colmap_camera: Some((camera.model, camera.params.clone())),
         };
         if cameras.insert(image.name.clone(), gt).is_some() {
             return Err(GtError::DuplicateName {

@@ -8,13 +8,13 @@
 //!   in GT units; rotation error = angle between the aligned `cam_from_world` rotation
 //!   (`R_cam_from_model · R_alignment^T`) and the GT one, degrees. Mean, median (mean of
 //!   the two middle values for an even count) and max over the matched images.
-//! - Registered images = images in the model (COLMAP writes registered images only).
-//! - Mean track length = observations / 3D points; mean reprojection error = the mean of
-//!   the per-point errors stored in the model (what `colmap model_analyzer` reports),
-//!   over points whose stored error is finite and non-negative.
+//! - Registered images, 3D points, mean track length and mean reprojection error are
+//!   [`ModelStats`], exactly what `tiepoint model_stats` reports (the stored per-point
+//!   errors' mean as `colmap model_analyzer` computes it, and the recomputed one).
 use nalgebra::Vector3;
 
 use super::gt::GroundTruth;
+use crate::colmap::stats::ModelStats;
 use crate::colmap::Reconstruction;
 use crate::geometry::rigid3::rotation_angle_between_deg;
 use crate::geometry::similarity::{umeyama, SimilarityError};
@@ -78,22 +78,12 @@ pub struct AlignmentReport {
     pub translation: [f64; 3],
 }
 
-/// Statistics of the model alone.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct ModelStatistics {
-    pub num_cameras: usize,
-    pub registered_images: usize,
-    pub num_points3d: usize,
-    pub num_observations: usize,
-    pub mean_track_length: f64,
-    pub mean_reprojection_error: Option<f64>,
-}
-
 /// The model against the ground truth.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ModelEvalReport {
     pub gt_images: usize,
-    pub statistics: ModelStatistics,
+    /// What `tiepoint model_stats` reports of the model.
+    pub statistics: ModelStats,
     /// Model images found in the ground truth (the ones evaluated).
     pub matched_images: usize,
     /// GT images the model did not register.
@@ -104,31 +94,6 @@ pub struct ModelEvalReport {
     pub rotation_error_deg: ErrorStats,
     pub gt_from_model: AlignmentReport,
     pub images: Vec<ImageError>,
-}
-
-/// Model statistics (see the module docs).
-pub fn model_statistics(model: &Reconstruction) -> ModelStatistics {
-    let num_points3d = model.points3d.len();
-    let num_observations: usize = model.points3d.values().map(|p| p.track.len()).sum();
-    let errors: Vec<f64> = model
-        .points3d
-        .values()
-        .map(|p| p.error)
-        .filter(|e| e.is_finite() && *e >= 0.0)
-        .collect();
-    ModelStatistics {
-        num_cameras: model.cameras.len(),
-        registered_images: model.images.len(),
-        num_points3d,
-        num_observations,
-        mean_track_length: if num_points3d > 0 {
-            num_observations as f64 / num_points3d as f64
-        } else {
-            0.0
-        },
-        mean_reprojection_error: (!errors.is_empty())
-            .then(|| errors.iter().sum::<f64>() / errors.len() as f64),
-    }
 }
 
 /// The similarity `gt_from_model` aligning the centres of the images both share.
@@ -205,7 +170,7 @@ pub fn evaluate_model(
     let r = alignment.rotation;
     Ok(ModelEvalReport {
         gt_images: gt.cameras.len(),
-        statistics: model_statistics(model),
+        statistics: ModelStats::compute(model),
         matched_images: images.len(),
         unregistered,
         without_gt,
