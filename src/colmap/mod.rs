@@ -4,6 +4,7 @@
 //! Pixel convention (COLMAP's, used everywhere in tiepoint): the centre of the
 //! first pixel is at (0.5, 0.5).
 pub mod camera_models;
+pub mod database;
 pub mod reconstruction;
 
 pub use camera_models::CameraModel;
