@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod eval;
 pub mod model_convert;
 pub mod model_stats;
 
@@ -23,6 +24,9 @@ const EXAMPLES: &str = "\
 Examples:
   tiepoint model_convert --input_path sparse/0 --output_path sparse_txt --output_type TXT
   tiepoint model_stats --input_path sparse/0 --format json
+  tiepoint eval pairs --database_path db.db --gt_path gt_dense_cameras --format json
+  tiepoint eval model --input_path sparse/0 --gt_path gt_dense_cameras
+  tiepoint eval cloud --input_path sparse/0 --reference_path reference.ply --gt_path gt_dense_cameras
 ";
 
 #[derive(Debug, Parser)]
@@ -39,6 +43,9 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Metrics against ground truth (pair pose AUC, model accuracy, cloud distance).
+    #[command(name = "eval")]
+    Eval(eval::EvalArgs),
     #[command(name = "model_convert")]
     ModelConvert(model_convert::ModelConvertArgs),
     #[command(name = "model_stats")]
@@ -48,6 +55,7 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
+        Command::Eval(args) => eval::run(args),
         Command::ModelConvert(args) => model_convert::run(args),
         Command::ModelStats(args) => model_stats::run(args),
     }

@@ -39,6 +39,12 @@ pub enum GtError {
     Empty { path: PathBuf },
     #[error("ground truth {path}: image {name} appears twice")]
     DuplicateName { path: PathBuf, name: String },
+    #[error("ground truth {path}: reading it as a COLMAP model: {source}")]
+    Model {
+        path: PathBuf,
+        #[source]
+        source: crate::colmap::model::ModelError,
+    },
     #[error("ground truth {path}: image {name}: {message}")]
     BadCamera {
         path: PathBuf,
@@ -408,4 +414,20 @@ pub fn detect_layout(path: &Path) -> Result<GtLayout, GtError> {
 pub fn read_middlebury_file(path: &Path) -> Result<GroundTruth, GtError> {
     let text = std::fs::read_to_string(path).map_err(io_error(path))?;
     parse_middlebury(path, &text)
+}
+
+/// Reads ground truth of any supported layout (detected by [`detect_layout`]).
+pub fn read_ground_truth(path: &Path) -> Result<GroundTruth, GtError> {
+    match detect_layout(path)? {
+        GtLayout::StrechaFolder => read_strecha_folder(path),
+        GtLayout::MiddleburyFile => read_middlebury_file(path),
+        GtLayout::ColmapModel => {
+            let model =
+                crate::colmap::model::read_model(path).map_err(|source| GtError::Model {
+                    path: path.to_path_buf(),
+                    source,
+                })?;
+            from_reconstruction(path, &model)
+        }
+    }
 }
