@@ -5,8 +5,13 @@
 //! exact projections plus 0.5 px noise) that COLMAP itself then processes:
 //! `colmap bundle_adjuster` re-estimates poses, points and intrinsics, and
 //! `colmap point_filtering` (with limits that filter nothing) makes COLMAP store its
-//! own per-point reprojection errors. Everything compared below was computed or
-//! written by COLMAP, never by the code under test.
+//! own per-point reprojection errors; `colmap image_undistorter` applies COLMAP's own
+//! unprojection to every 2D point. Everything compared below was computed or written
+//! by COLMAP, never by the code under test.
+//!
+//! Tolerances: per-point reprojection errors 1e-6 relative; `model_analyzer` prints 6
+//! decimals, so its figures are compared to 5e-7 absolute (+1e-6 relative);
+//! undistorted points to 1e-6 px; doubles read or written through files bit-exact.
 mod model_support;
 
 use std::path::Path;
@@ -303,4 +308,77 @@ fn reprojection_error_with_distortion_matches_colmap_for_every_model() {
             "{model}"
         );
     }
+}
+
+#[test]
+fn unprojection_with_distortion_matches_colmap_image_undistorter() {
+    // `colmap image_undistorter` maps every 2D point through COLMAP's own unprojection
+    // (iterative undistortion) of the distorted camera and then projects it with the
+    // undistorted PINHOLE camera it writes. Doing the same with tiepoint's
+    // `cam_from_img` must land on COLMAP's undistorted points.
+    let Some(colmap) = colmap() else { return };
+    let root = tempfile::tempdir().unwrap();
+    // The hand-made model itself, with its moderate distortion: after bundle
+    // adjustment a camera seen by one image gets distortion so strong that it is no
+    // longer invertible over the image, and no unprojection is well defined there.
+    let rec = synthetic_model(9, &ALL_MODELS[..11], 22, 100, 0.5);
+    let dir = root.path().join("model");
+    write_model(&rec, &dir, ModelFormat::Binary, false).unwrap();
+    let images = root.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    for im in rec.images.values() {
+        let cam = &rec.cameras[&im.camera_id];
+        image::RgbImage::from_pixel(
+            cam.width as u32,
+            cam.height as u32,
+            image::Rgb([90, 90, 90]),
+        )
+        .save(images.join(&im.name))
+        .unwrap();
+    }
+    let out = root.path().join("undistorted");
+    run_colmap(
+        &colmap,
+        &[
+            "image_undistorter",
+            "--image_path",
+            path_str(&images),
+            "--input_path",
+            path_str(&dir),
+            "--output_path",
+            path_str(&out),
+            "--output_type",
+            "COLMAP",
+        ],
+    );
+    let und = read_model(&out.join("sparse")).unwrap();
+    let mut checked = 0;
+    for im in rec.images.values() {
+        let cam = &rec.cameras[&im.camera_id];
+        let und_im = &und.images[&im.image_id];
+        let und_cam = &und.cameras[&und_im.camera_id];
+        assert!(
+            matches!(
+                und_cam.model,
+                CameraModel::Pinhole | CameraModel::SimplePinhole
+            ),
+            "{}",
+            und_cam.model
+        );
+        assert_eq!(und_im.points2d.len(), im.points2d.len());
+        for (p, q) in im.points2d.iter().zip(&und_im.points2d) {
+            let uv = cam.model.cam_from_img(&cam.params, p.xy).unwrap();
+            let xy = und_cam.model.img_from_cam(&und_cam.params, uv).unwrap();
+            let d = ((xy[0] - q.xy[0]).powi(2) + (xy[1] - q.xy[1]).powi(2)).sqrt();
+            assert!(
+                d < 1e-6,
+                "{}: {:?} -> ours {xy:?}, colmap {:?}",
+                cam.model,
+                p.xy,
+                q.xy
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > 500, "only {checked} points compared");
 }
