@@ -32,3 +32,6 @@ pub mod scene;
 pub use scene::{
     Building, CameraSpec, PairGeometry, Scene, SceneOptions, Surface, SurfacePoint, SyntheticError,
 };
+
+#[cfg(test)]
+mod tests;

@@ -29,7 +29,7 @@ pub enum SyntheticError {
     #[error("invalid synthetic scene option `{field}`: {reason}")]
     InvalidOption { field: String, reason: String },
     /// A camera model the generator cannot project through.
-    #[error("synthetic scene option `{field}`: camera model {model} is not supported (supported: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV)")]
+    #[error("synthetic scene option `{field}`: camera model {model} is not known to COLMAP 3.8 (ids 0-10), so it cannot be projected")]
     UnsupportedModel { field: String, model: &'static str },
     /// Random placement failed (the buildings do not fit in the area).
     #[error("could not place {what} after {attempts} attempts; enlarge `scene_half_extent` or use fewer or smaller buildings")]
@@ -45,7 +45,7 @@ pub enum SyntheticError {
 /// A camera of the scene: a COLMAP model with its size and parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraSpec {
-    /// COLMAP camera model; one of SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV.
+    /// COLMAP camera model, one of those COLMAP 3.8 knows (ids 0–10).
     pub model: CameraModel,
     /// Image width in pixels.
     pub width: u64,
@@ -57,21 +57,16 @@ pub struct CameraSpec {
 }
 
 impl CameraSpec {
-    /// Checks the model is supported, the parameter count, the size, a positive focal
-    /// length and a radial distortion that is monotonic over the image.
+    /// Checks the model is one COLMAP 3.8 can project with (ids 0–10), the parameter
+    /// count, the size, positive focal lengths, and a lens that is monotonic out to
+    /// [`CameraSpec::max_normalized_radius`] (towards each image corner, the projected
+    /// distance from the principal point must grow with the normalised radius).
     pub fn check(&self, field: &str) -> Result<(), SyntheticError> {
         let invalid = |reason: String| SyntheticError::InvalidOption {
             field: field.to_string(),
             reason,
         };
-        if !matches!(
-            self.model,
-            CameraModel::SimplePinhole
-                | CameraModel::Pinhole
-                | CameraModel::SimpleRadial
-                | CameraModel::Radial
-                | CameraModel::OpenCv
-        ) {
+        if !self.model.known_to_colmap_3_8() {
             return Err(SyntheticError::UnsupportedModel {
                 field: field.to_string(),
                 model: self.model.name(),
@@ -98,86 +93,97 @@ impl CameraSpec {
         if k[(0, 0)] <= 0.0 || k[(1, 1)] <= 0.0 {
             return Err(invalid("focal lengths must be positive".into()));
         }
-        // The radial part r * (1 + k1 r^2 + k2 r^4) must grow with r up to the largest
-        // radius kept, else far points would fold back into the image.
-        let r_max = self.max_normalized_radius();
+        let Some((directions, corner_radius)) = self.corner_directions_and_radius() else {
+            return Err(invalid("the image corners cannot be unprojected".into()));
+        };
+        let r_max = 1.25 * corner_radius;
+        let (cx, cy) = (k[(0, 2)], k[(1, 2)]);
         let steps = 200;
-        let mut previous = 0.0;
-        for i in 1..=steps {
-            let r = r_max * i as f64 / steps as f64;
-            let distorted = r * (1.0 + self.radial_factor(r * r));
-            if distorted <= previous {
-                return Err(invalid(format!(
-                    "radial distortion folds over at normalised radius {r:.3} (inside the image)"
-                )));
+        for dir in directions {
+            let mut previous = 0.0;
+            for i in 1..=steps {
+                let r = r_max * i as f64 / steps as f64;
+                let uv = [dir[0] * r, dir[1] * r];
+                let xy = self
+                    .model
+                    .img_from_cam(&self.params, uv)
+                    .map_err(|e| invalid(e.to_string()))?;
+                let distance = (xy[0] - cx).hypot(xy[1] - cy);
+                if !(distance > previous) {
+                    return Err(invalid(format!(
+                        "the lens folds over at normalised radius {r:.3}, inside 1.25 times the image corners"
+                    )));
+                }
+                previous = distance;
             }
-            previous = distorted;
         }
         Ok(())
     }
 
-    /// The pinhole part of the model as a calibration matrix (pixels from normalised).
+    /// The pinhole part of the model as a calibration matrix (pixels from normalised
+    /// coordinates, distortion left out).
     pub fn calibration(&self) -> Matrix3<f64> {
         let p = &self.params;
-        let (fx, fy, cx, cy) = match self.model {
-            CameraModel::Pinhole | CameraModel::OpenCv => (p[0], p[1], p[2], p[3]),
-            _ => (p[0], p[0], p[1], p[2]),
-        };
-        Matrix3::new(fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0)
+        let fi = self.model.focal_length_idxs().unwrap_or(&[0]);
+        let ci = self.model.principal_point_idxs().unwrap_or(&[1, 2]);
+        let get = |i: usize| p.get(i).copied().unwrap_or(f64::NAN);
+        let fx = get(fi[0]);
+        let fy = get(*fi.last().unwrap_or(&0));
+        Matrix3::new(fx, 0.0, get(ci[0]), 0.0, fy, get(ci[1]), 0.0, 0.0, 1.0)
     }
 
-    /// `k1 r^2 + k2 r^4` for the radial models, 0 for the others.
-    fn radial_factor(&self, r2: f64) -> f64 {
-        let p = &self.params;
-        match self.model {
-            CameraModel::SimpleRadial => p[3] * r2,
-            CameraModel::Radial => p[3] * r2 + p[4] * r2 * r2,
-            CameraModel::OpenCv => p[4] * r2 + p[5] * r2 * r2,
-            _ => 0.0,
-        }
-    }
-
-    /// 1.25 times the normalised radius of the farthest image corner (ignoring
-    /// distortion): points beyond it are never in view.
-    fn max_normalized_radius(&self) -> f64 {
-        let k = self.calibration();
-        let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
+    /// Unit directions (in normalised coordinates) towards the four image corners, and
+    /// the largest normalised radius of a corner; `None` when a corner cannot be
+    /// unprojected.
+    fn corner_directions_and_radius(&self) -> Option<(Vec<[f64; 2]>, f64)> {
         let (w, h) = (self.width as f64, self.height as f64);
-        let corners = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)];
-        let r = corners
-            .iter()
-            .map(|&(x, y)| ((x - cx) / fx).hypot((y - cy) / fy))
-            .fold(0.0, f64::max);
-        1.25 * r
+        let mut directions = Vec::with_capacity(4);
+        let mut r_max: f64 = 0.0;
+        for corner in [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]] {
+            let uv = self.model.cam_from_img(&self.params, corner).ok()?;
+            let r = uv[0].hypot(uv[1]);
+            if !r.is_finite() || r <= 0.0 {
+                return None;
+            }
+            directions.push([uv[0] / r, uv[1] / r]);
+            r_max = r_max.max(r);
+        }
+        Some((directions, r_max))
     }
 
-    /// Projects a point given in this camera's frame to COLMAP pixels, or `None` when it
-    /// is closer than [`NEAR_PLANE`] or outside the radius where the lens is monotonic.
-    /// The result may lie outside the image.
+    /// 1.25 times the normalised radius of the farthest image corner: points beyond it
+    /// are never in view (and would risk folding back in through the distortion).
+    pub fn max_normalized_radius(&self) -> f64 {
+        self.corner_directions_and_radius()
+            .map(|(_, r)| 1.25 * r)
+            .unwrap_or(0.0)
+    }
+
+    /// Projects a point given in this camera's frame to COLMAP pixels through
+    /// [`CameraModel::project`], or `None` when it is closer than [`NEAR_PLANE`] or
+    /// beyond [`CameraSpec::max_normalized_radius`]. The result may lie outside the
+    /// image.
     pub fn project(&self, point_in_cam: &Vector3<f64>) -> Option<Vector2<f64>> {
+        self.project_within(point_in_cam, self.max_normalized_radius())
+    }
+
+    /// [`CameraSpec::project`] with the radius limit given (it costs four
+    /// unprojections to compute).
+    fn project_within(&self, point_in_cam: &Vector3<f64>, r_max: f64) -> Option<Vector2<f64>> {
         if point_in_cam.z < NEAR_PLANE {
             return None;
         }
         let u = point_in_cam.x / point_in_cam.z;
         let v = point_in_cam.y / point_in_cam.z;
-        let r2 = u * u + v * v;
-        let r_max = self.max_normalized_radius();
-        if r2 > r_max * r_max {
+        if u * u + v * v > r_max * r_max {
             return None;
         }
-        let radial = self.radial_factor(r2);
-        let (mut du, mut dv) = (u * radial, v * radial);
-        if self.model == CameraModel::OpenCv {
-            let (p1, p2) = (self.params[6], self.params[7]);
-            let uv = u * v;
-            du += 2.0 * p1 * uv + p2 * (r2 + 2.0 * u * u);
-            dv += 2.0 * p2 * uv + p1 * (r2 + 2.0 * v * v);
-        }
-        let k = self.calibration();
-        Some(Vector2::new(
-            k[(0, 0)] * (u + du) + k[(0, 2)],
-            k[(1, 1)] * (v + dv) + k[(1, 2)],
-        ))
+        self.model
+            .project(
+                &self.params,
+                [point_in_cam.x, point_in_cam.y, point_in_cam.z],
+            )
+            .map(|[x, y]| Vector2::new(x, y))
     }
 
     fn contains(&self, xy: &Vector2<f64>) -> bool {
@@ -256,18 +262,18 @@ impl Default for SceneOptions {
         Self {
             seed: 0,
             num_buildings: 4,
-            building_area_radius: 16.0,
-            building_size: [8.0, 14.0],
+            building_area_radius: 20.0,
+            building_size: [8.0, 13.0],
             building_height: [8.0, 22.0],
             points_per_building: 600,
             num_ground_points: 1500,
-            scene_half_extent: 40.0,
+            scene_half_extent: 45.0,
             num_aerial_images: 8,
             aerial_altitude: 60.0,
             aerial_tilt_deg: 40.0,
             aerial_roll_deg: 30.0,
             num_ground_images: 12,
-            ground_ring_radius: 32.0,
+            ground_ring_radius: 38.0,
             ground_camera_height: 1.6,
             aerial_cameras: vec![
                 CameraSpec {
@@ -641,6 +647,7 @@ impl Scene {
             name: String,
             camera_id: u32,
             spec: CameraSpec,
+            r_max: f64,
             pose: Pose,
         }
         let mut views = Vec::new();
@@ -666,6 +673,7 @@ impl Scene {
                 name: format!("aerial_{i:03}.png"),
                 camera_id: aerial_camera_ids[which],
                 spec: options.aerial_cameras[which].clone(),
+                r_max: options.aerial_cameras[which].max_normalized_radius(),
                 pose: look_at(center, target, roll),
             });
         }
@@ -696,6 +704,7 @@ impl Scene {
                 name,
                 camera_id: ground_camera_ids[which],
                 spec: options.ground_cameras[which].clone(),
+                r_max: options.ground_cameras[which].max_normalized_radius(),
                 pose: look_at(center, target, roll),
             });
         }
@@ -714,7 +723,7 @@ impl Scene {
                     continue;
                 }
                 let point_in_cam = view.pose.rotation * cand.point_in_world + view.pose.tvec;
-                let Some(xy) = view.spec.project(&point_in_cam) else {
+                let Some(xy) = view.spec.project_within(&point_in_cam, view.r_max) else {
                     continue;
                 };
                 if !view.spec.contains(&xy) {
@@ -802,7 +811,7 @@ impl Scene {
                     }
                     let point_in_cam =
                         view.pose.rotation * candidates[c].point_in_world + view.pose.tvec;
-                    if let Some(exact) = view.spec.project(&point_in_cam) {
+                    if let Some(exact) = view.spec.project_within(&point_in_cam, view.r_max) {
                         *error_sums.entry(id).or_default() += (exact - xy).norm();
                     }
                 }
