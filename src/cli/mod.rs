@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 
 pub mod model_convert;
 pub mod model_stats;
+pub mod synth;
 
 /// What a subcommand that did not fail reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,6 +24,7 @@ const EXAMPLES: &str = "\
 Examples:
   tiepoint model_convert --input_path sparse/0 --output_path sparse_txt --output_type TXT
   tiepoint model_stats --input_path sparse/0 --format json
+  tiepoint synth --output_path /tmp/scene --seed 0
 ";
 
 #[derive(Debug, Parser)]
@@ -43,6 +45,8 @@ pub enum Command {
     ModelConvert(model_convert::ModelConvertArgs),
     #[command(name = "model_stats")]
     ModelStats(model_stats::ModelStatsArgs),
+    #[command(name = "synth")]
+    Synth(synth::SynthArgs),
 }
 
 /// Runs a parsed command line.
@@ -50,6 +54,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
         Command::ModelConvert(args) => model_convert::run(args),
         Command::ModelStats(args) => model_stats::run(args),
+        Command::Synth(args) => synth::run(args),
     }
 }
 

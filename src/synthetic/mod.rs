@@ -27,8 +27,12 @@
 //! [`database::write_scene_database`] writes a scene into a COLMAP database the way
 //! a matcher would (cameras, images, keypoints, matches and the exact two-view
 //! geometries), so that `colmap mapper` can be run on it.
+pub mod database;
 pub mod scene;
 
+pub use database::{
+    write_scene_database, SceneDatabaseError, SceneDatabaseOptions, SceneDatabaseSummary,
+};
 pub use scene::{
     Building, CameraSpec, PairGeometry, Scene, SceneOptions, Surface, SurfacePoint, SyntheticError,
 };

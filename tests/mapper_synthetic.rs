@@ -1,0 +1,299 @@
+//! `colmap mapper` (Debian's COLMAP 3.8, unmodified, default options) on databases
+//! written by `tiepoint synth`: exact matches as two-view geometries, no descriptors,
+//! no image files (the mapper needs an existing `--image_path` folder, and only warns
+//! that it cannot read the images for the point colours).
+//!
+//! Checks, each against what COLMAP itself reports or against the ground truth:
+//! every image is registered, `colmap model_analyzer`'s mean reprojection error is
+//! below 0.5 px, and the reconstruction agrees with the ground truth up to a
+//! similarity (relative rotations and ratios of camera distances, which a similarity
+//! does not change).
+//!
+//! Needs `colmap` (`apt-get install -y colmap`, or `bash colmap_scripts/setup.sh`):
+//! when it is missing these tests fail under `CI=true` and otherwise print a notice
+//! and return.
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use tiepoint::colmap::model::read_model;
+use tiepoint::colmap::Reconstruction;
+
+fn colmap() -> Option<PathBuf> {
+    let found = std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|p| p.join("colmap"))
+            .find(|p| p.is_file())
+    });
+    match found {
+        Some(p) => Some(p),
+        None if std::env::var("CI").as_deref() == Ok("true") => {
+            panic!("colmap is not installed (apt-get install -y colmap); CI=true requires it")
+        }
+        None => {
+            eprintln!("notice: colmap not found on PATH; skipping this test (set CI=true to fail)");
+            None
+        }
+    }
+}
+
+fn check_output(what: &str, out: Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "{what} failed ({}):\n{stdout}\n{stderr}",
+        out.status
+    );
+    stdout + &stderr
+}
+
+fn colmap_run(colmap: &Path, args: &[&str]) -> String {
+    let out = Command::new(colmap)
+        .args(args)
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .output()
+        .expect("spawning colmap");
+    check_output(&format!("colmap {args:?}"), out)
+}
+
+fn tiepoint(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
+        .args(args)
+        .output()
+        .expect("spawning tiepoint");
+    check_output(&format!("tiepoint {args:?}"), out)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().expect("UTF-8 test path")
+}
+
+/// A number after `label` in `colmap model_analyzer`'s output (e.g. "Mean
+/// reprojection error: 0.000015px").
+fn analyzer_value(text: &str, label: &str) -> f64 {
+    let line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with(label))
+        .unwrap_or_else(|| panic!("no `{label}` in model_analyzer output:\n{text}"));
+    let value = line[line.find(label).map(|i| i + label.len()).unwrap_or(0)..]
+        .trim()
+        .trim_end_matches("px");
+    value.parse().unwrap_or_else(|e| panic!("`{line}`: {e}"))
+}
+
+fn rotation(q: [f64; 4]) -> [[f64; 3]; 3] {
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let [w, x, y, z] = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}
+
+fn matmul_t(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    // a * b^T
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[j][k]).sum()))
+}
+
+fn angle_deg(r: &[[f64; 3]; 3]) -> f64 {
+    let trace = r[0][0] + r[1][1] + r[2][2];
+    ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+fn center(q: [f64; 4], t: [f64; 3]) -> [f64; 3] {
+    let r = rotation(q);
+    std::array::from_fn(|j| -(0..3).map(|i| r[i][j] * t[i]).sum::<f64>())
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
+}
+
+/// Largest errors of the estimated model against the ground truth, gauge-free:
+/// relative rotations `R_i R_j^T` (degrees), and camera distances `|C_i - C_j|`
+/// relative to the scene's (scale taken from the median ratio).
+fn compare_to_truth(estimated: &Reconstruction, truth: &Reconstruction) -> (f64, f64) {
+    let by_name: BTreeMap<&str, _> = estimated
+        .images
+        .values()
+        .map(|i| (i.name.as_str(), i))
+        .collect();
+    let pairs: Vec<_> = truth
+        .images
+        .values()
+        .map(|gt| {
+            (
+                gt,
+                *by_name
+                    .get(gt.name.as_str())
+                    .unwrap_or_else(|| panic!("{} not registered", gt.name)),
+            )
+        })
+        .collect();
+    let mut max_rot: f64 = 0.0;
+    let mut ratios = Vec::new();
+    for (a, (gt_a, est_a)) in pairs.iter().enumerate() {
+        for (gt_b, est_b) in &pairs[a + 1..] {
+            let rel_gt = matmul_t(&rotation(gt_a.qvec), &rotation(gt_b.qvec));
+            let rel_est = matmul_t(&rotation(est_a.qvec), &rotation(est_b.qvec));
+            max_rot = max_rot.max(angle_deg(&matmul_t(&rel_gt, &rel_est)));
+            let d_gt = dist(center(gt_a.qvec, gt_a.tvec), center(gt_b.qvec, gt_b.tvec));
+            let d_est = dist(
+                center(est_a.qvec, est_a.tvec),
+                center(est_b.qvec, est_b.tvec),
+            );
+            ratios.push((d_est / d_gt, d_gt));
+        }
+    }
+    let mut sorted: Vec<f64> = ratios.iter().map(|r| r.0).collect();
+    sorted.sort_by(f64::total_cmp);
+    let scale = sorted[sorted.len() / 2];
+    let max_rel_dist = ratios
+        .iter()
+        .map(|(r, _)| (r / scale - 1.0).abs())
+        .fold(0.0, f64::max);
+    (max_rot, max_rel_dist)
+}
+
+struct MapperRun {
+    _dir: tempfile::TempDir,
+    analyzer: String,
+    model: Reconstruction,
+    truth: Reconstruction,
+}
+
+fn synth_and_map(colmap: &Path, synth_args: &[&str]) -> MapperRun {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let scene = dir.path().join("scene");
+    let mut args = vec!["synth", "--output_path", s(&scene)];
+    args.extend_from_slice(synth_args);
+    tiepoint(&args);
+    let sparse = dir.path().join("sparse");
+    std::fs::create_dir(&sparse).expect("sparse folder");
+    let db = scene.join("database.db");
+    let images = scene.join("images");
+    assert!(
+        images.is_dir(),
+        "synth writes an (empty) images folder for --image_path"
+    );
+    colmap_run(
+        colmap,
+        &[
+            "mapper",
+            "--database_path",
+            s(&db),
+            "--image_path",
+            s(&images),
+            "--output_path",
+            s(&sparse),
+        ],
+    );
+    let model_dir = sparse.join("0");
+    assert!(
+        !sparse.join("1").exists(),
+        "the mapper split the scene into several models"
+    );
+    let analyzer = colmap_run(colmap, &["model_analyzer", "--path", s(&model_dir)]);
+    let model = read_model(&model_dir).expect("reading the mapper's model with tiepoint");
+    let truth = read_model(&scene.join("gt")).expect("reading the ground truth");
+    MapperRun {
+        _dir: dir,
+        analyzer,
+        model,
+        truth,
+    }
+}
+
+/// Exact matches, CALIBRATED geometries: all 20 images in one model, sub-0.5 px error
+/// (in fact close to zero), the poses equal to the truth up to a similarity.
+#[test]
+fn mapper_registers_every_image_of_the_exact_synthetic_scene() {
+    let Some(colmap) = colmap() else { return };
+    let run = synth_and_map(&colmap, &["--seed", "0"]);
+    let n = run.truth.images.len();
+    assert_eq!(n, 20);
+    assert_eq!(
+        analyzer_value(&run.analyzer, "Registered images:") as usize,
+        n,
+        "{}",
+        run.analyzer
+    );
+    assert_eq!(run.model.images.len(), n);
+    let error = analyzer_value(&run.analyzer, "Mean reprojection error:");
+    assert!(error < 0.5, "mean reprojection error {error} px");
+    // Exact data: the error is numerical only.
+    assert!(
+        error < 0.01,
+        "mean reprojection error {error} px on exact matches"
+    );
+    let points = analyzer_value(&run.analyzer, "Points:") as usize;
+    assert!(
+        points > run.truth.points3d.len() * 9 / 10,
+        "{points} of {} points",
+        run.truth.points3d.len()
+    );
+    let (max_rot_deg, max_rel_dist) = compare_to_truth(&run.model, &run.truth);
+    assert!(
+        max_rot_deg < 0.01,
+        "relative rotation off by {max_rot_deg} deg"
+    );
+    assert!(
+        max_rel_dist < 1e-3,
+        "camera distances off by {max_rel_dist}"
+    );
+}
+
+/// Noisy keypoints (0.3 px) and UNCALIBRATED geometries: still all images, error
+/// below 0.5 px, poses close to the truth.
+#[test]
+fn mapper_registers_every_image_with_pixel_noise_and_uncalibrated_pairs() {
+    let Some(colmap) = colmap() else { return };
+    let run = synth_and_map(
+        &colmap,
+        &[
+            "--seed",
+            "3",
+            "--pixel_noise",
+            "0.3",
+            "--two_view_config",
+            "uncalibrated",
+        ],
+    );
+    let n = run.truth.images.len();
+    assert_eq!(
+        analyzer_value(&run.analyzer, "Registered images:") as usize,
+        n,
+        "{}",
+        run.analyzer
+    );
+    let error = analyzer_value(&run.analyzer, "Mean reprojection error:");
+    assert!(error < 0.5, "mean reprojection error {error} px");
+    // Noise of 0.3 px per coordinate leaves a visible residual: the noise reached COLMAP.
+    assert!(
+        error > 0.1,
+        "mean reprojection error {error} px is too small for 0.3 px noise"
+    );
+    let (max_rot_deg, max_rel_dist) = compare_to_truth(&run.model, &run.truth);
+    assert!(
+        max_rot_deg < 0.2,
+        "relative rotation off by {max_rot_deg} deg"
+    );
+    assert!(
+        max_rel_dist < 0.02,
+        "camera distances off by {max_rel_dist}"
+    );
+}
