@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 pub mod eval;
 pub mod model_convert;
 pub mod model_stats;
+pub mod synth;
 
 /// What a subcommand that did not fail reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -27,6 +28,7 @@ Examples:
   tiepoint eval pairs --database_path db.db --gt_path gt_dense_cameras --format json
   tiepoint eval model --input_path sparse/0 --gt_path gt_dense_cameras
   tiepoint eval cloud --input_path sparse/0 --reference_path reference.ply --gt_path gt_dense_cameras
+  tiepoint synth --output_path /tmp/scene --seed 0
 ";
 
 #[derive(Debug, Parser)]
@@ -50,6 +52,8 @@ pub enum Command {
     ModelConvert(model_convert::ModelConvertArgs),
     #[command(name = "model_stats")]
     ModelStats(model_stats::ModelStatsArgs),
+    #[command(name = "synth")]
+    Synth(synth::SynthArgs),
 }
 
 /// Runs a parsed command line.
@@ -58,6 +62,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Eval(args) => eval::run(args),
         Command::ModelConvert(args) => model_convert::run(args),
         Command::ModelStats(args) => model_stats::run(args),
+        Command::Synth(args) => synth::run(args),
     }
 }
 
