@@ -6,10 +6,12 @@
 //! - [`geometry`]: rigid transforms, two-view estimators, triangulation, alignment.
 //! - [`synthetic`]: seeded scenes with exact ground truth for tests and benchmarks.
 //! - [`eval`]: the paper's metrics against ground truth.
+//! - [`matcher`]: XFeat in Rust, detector-free matching.
 //! - [`cli`]: one file per subcommand.
 pub mod cli;
 pub mod colmap;
 pub mod eval;
 pub mod geometry;
+pub mod matcher;
 pub mod synthetic;
 pub mod util;

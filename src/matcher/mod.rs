@@ -1,0 +1,14 @@
+//! The detector-free matcher.
+//!
+//! - [`network`]: XFeat's backbone and fine head in Rust (weights read from the
+//!   `.pt` file, no Python at run time).
+//! - [`preprocess`]: image loading, XFeat's grayscale, resizing to the network
+//!   size with the exact per-axis scale back to original pixels.
+//! - [`weights_path`]: where the weights are looked for.
+//!
+//! Descriptor layout shared with coarse and fine matching: see
+//! [`network::xfeat`] (cell `(i, j)` at `desc[(i * w8 + j) * 64 ..]`, raw,
+//! not L2-normalised).
+pub mod network;
+pub mod preprocess;
+pub mod weights_path;
