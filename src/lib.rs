@@ -11,5 +11,6 @@ pub mod cli;
 pub mod colmap;
 pub mod eval;
 pub mod geometry;
+pub mod matcher;
 pub mod synthetic;
 pub mod util;
