@@ -141,3 +141,19 @@ fn text_header_comments_match_colmap() {
         assert_eq!(comments(&ours), comments(&theirs), "{name}");
     }
 }
+
+#[test]
+fn inconsistent_model_is_not_written() {
+    let root = tempfile::tempdir().unwrap();
+    let mut rec = synthetic_model(25, &ALL_MODELS[..2], 2, 10, 0.5);
+    rec.points3d.values_mut().next().unwrap().track[0].point2d_idx = 10_000;
+    let out = root.path().join("out");
+    let err = write_model(&rec, &out, ModelFormat::Binary, false).unwrap_err();
+    assert!(err.to_string().contains("2D point 10000"), "{err}");
+    assert!(!out.exists());
+    let mut rec = synthetic_model(25, &ALL_MODELS[..2], 2, 10, 0.5);
+    rec.cameras.remove(&2);
+    let err = write_model(&rec, &out, ModelFormat::Text, false).unwrap_err();
+    assert!(err.to_string().contains("camera 2"), "{err}");
+    assert!(!out.exists());
+}

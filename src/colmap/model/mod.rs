@@ -19,6 +19,9 @@
 //! - Writing goes to a temporary folder beside the destination, renamed into place
 //!   ([`crate::util::fs`]); an existing non-empty destination is refused unless the
 //!   caller asks to overwrite, and even then only when it holds nothing but model files.
+//! - Reading is tolerant of cross-references (a track naming a missing image is read
+//!   as is); writing checks the ones COLMAP needs ([`check_references`]) and refuses a
+//!   model that COLMAP could not load.
 use std::path::{Path, PathBuf};
 
 use super::Reconstruction;
@@ -222,11 +225,50 @@ pub fn write_model(
     format: ModelFormat,
     overwrite: bool,
 ) -> Result<(), ModelError> {
+    check_references(rec, dir)?;
     let replaceable = replaceable_names(rec);
     let names: Vec<&str> = replaceable.iter().map(String::as_str).collect();
     write_dir_atomically(dir, overwrite, &names, |tmp| {
         write_model_files(rec, tmp, format)
     })
+}
+
+/// Checks the cross-references COLMAP relies on when it loads a model: every image's
+/// camera exists, and every track element names an existing image and one of its 2D
+/// points. A model failing this would make COLMAP abort, so it is not written.
+pub fn check_references(rec: &Reconstruction, dir: &Path) -> Result<(), ModelError> {
+    let invalid = |message: String| ModelError::Invalid {
+        path: dir.to_path_buf(),
+        message: format!("refusing to write an inconsistent model: {message}"),
+    };
+    for im in rec.images.values() {
+        if !rec.cameras.contains_key(&im.camera_id) {
+            return Err(invalid(format!(
+                "image {} ({}) uses camera {}, which is not in the model",
+                im.image_id, im.name, im.camera_id
+            )));
+        }
+    }
+    for p in rec.points3d.values() {
+        for el in &p.track {
+            let Some(im) = rec.images.get(&el.image_id) else {
+                return Err(invalid(format!(
+                    "3D point {} is observed by image {}, which is not in the model",
+                    p.point3d_id, el.image_id
+                )));
+            };
+            if el.point2d_idx as usize >= im.points2d.len() {
+                return Err(invalid(format!(
+                    "3D point {} is observed by 2D point {} of image {}, which has {}",
+                    p.point3d_id,
+                    el.point2d_idx,
+                    el.image_id,
+                    im.points2d.len()
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn replaceable_names(rec: &Reconstruction) -> Vec<String> {
