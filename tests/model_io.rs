@@ -157,3 +157,50 @@ fn inconsistent_model_is_not_written() {
     assert!(err.to_string().contains("camera 2"), "{err}");
     assert!(!out.exists());
 }
+
+#[test]
+fn newer_camera_models_are_carried_through() {
+    use tiepoint::colmap::Camera;
+    let root = tempfile::tempdir().unwrap();
+    let mut rec = synthetic_model(26, &ALL_MODELS[..1], 2, 10, 0.5);
+    for (k, model) in ALL_MODELS[11..].iter().copied().enumerate() {
+        let camera_id = 100 + k as u32;
+        let params = (0..model.num_params())
+            .map(|i| 0.5 + i as f64 / 7.0)
+            .collect();
+        rec.cameras.insert(
+            camera_id,
+            Camera {
+                camera_id,
+                model,
+                width: 800,
+                height: 600,
+                params,
+            },
+        );
+    }
+    // One image uses a newer model: statistics still come, the recomputation says why not.
+    rec.images.get_mut(&2).unwrap().camera_id = 100;
+    for format in [ModelFormat::Binary, ModelFormat::Text] {
+        let dir = root.path().join(format.extension());
+        write_model(&rec, &dir, format, false).unwrap();
+        assert_eq!(read_model(&dir).unwrap(), rec);
+        let res = tiepoint(&[
+            "model_stats",
+            "--input_path",
+            path_str(&dir),
+            "--format",
+            "json",
+        ]);
+        assert!(
+            res.status.success(),
+            "{}",
+            String::from_utf8_lossy(&res.stderr)
+        );
+        let json: serde_json::Value = serde_json::from_slice(&res.stdout).unwrap();
+        assert!(json["mean_reprojection_error_recomputed"].is_null());
+        let why = json["recompute_error"].as_str().unwrap();
+        assert!(why.contains("RAD_TAN_THIN_PRISM_FISHEYE"), "{why}");
+        assert_eq!(json["num_cameras"], 8);
+    }
+}
