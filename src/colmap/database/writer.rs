@@ -39,6 +39,16 @@ pub struct Writer<'a> {
     report: WriteReport,
 }
 
+impl std::fmt::Debug for Writer<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Writer")
+            .field("path", &self.db.path())
+            .field("overwrite", &self.overwrite)
+            .field("report", &self.report)
+            .finish()
+    }
+}
+
 impl Drop for Writer<'_> {
     fn drop(&mut self) {
         if self.open {
