@@ -105,7 +105,7 @@ fn sqlite3_rows(db: &Path, sql: &str) -> Vec<Vec<String>> {
 }
 
 fn hex_bytes(hex: &str) -> Vec<u8> {
-    assert!(hex.len() % 2 == 0, "odd hex length");
+    assert!(hex.len().is_multiple_of(2), "odd hex length");
     (0..hex.len())
         .step_by(2)
         .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).expect("hex"))
@@ -855,6 +855,18 @@ fn locked_database_gives_a_clear_error() {
 
 // ------------------------------------------------------------------ test 5
 
+/// pair_id, data, config, F, E, H, qvec, tvec as stored.
+type RawGeometryRow = (
+    i64,
+    Vec<u8>,
+    i64,
+    Vec<u8>,
+    Vec<u8>,
+    Vec<u8>,
+    Vec<u8>,
+    Vec<u8>,
+);
+
 fn skew(t: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0)
 }
@@ -954,16 +966,7 @@ fn pair_swap_and_inversion_follow_geometry() {
 
     // The stored row, decoded here: pair (3, 7), so image1 = 3 (camera 2).
     let raw = Connection::open(&path).expect("raw");
-    let row: (
-        i64,
-        Vec<u8>,
-        i64,
-        Vec<u8>,
-        Vec<u8>,
-        Vec<u8>,
-        Vec<u8>,
-        Vec<u8>,
-    ) = raw
+    let row: RawGeometryRow = raw
         .query_row(
             "SELECT pair_id, data, config, F, E, H, qvec, tvec FROM two_view_geometries",
             [],

@@ -110,7 +110,7 @@ pub(crate) fn decode_fixed_f64<const N: usize>(
 ) -> Result<Option<[f64; N]>, BlobError> {
     match bytes {
         None => Ok(None),
-        Some(b) if b.is_empty() => Ok(None),
+        Some([]) => Ok(None),
         Some(b) if b.len() == 8 * N => {
             let mut out = [0.0; N];
             for (o, v) in out.iter_mut().zip(decode_f64(b)) {

@@ -45,8 +45,8 @@ pub use error::DatabaseError;
 pub use schema::{SchemaGeneration, COLMAP_3_8_USER_VERSION};
 pub use types::{
     image_ids_to_pair_id, pair_id_to_image_ids, should_swap_image_pair, CameraRecord, Descriptors,
-    FeatureMatch, ImagePriors, ImageRecord, Keypoints, Mat3, RelativePose, TwoViewConfig,
-    TwoViewGeometry, MAX_NUM_IMAGES,
+    FeatureMatch, ImagePair, ImagePriors, ImageRecord, Keypoints, Mat3, RelativePose,
+    TwoViewConfig, TwoViewGeometry, MAX_NUM_IMAGES,
 };
 pub use writer::{WriteOutcome, WriteReport, Writer};
 
@@ -511,7 +511,7 @@ impl Database {
     }
 
     /// Every `matches` row as stored: ((smaller id, larger id), matches), by pair id.
-    pub fn all_matches(&self) -> Result<Vec<((u32, u32), Vec<FeatureMatch>)>> {
+    pub fn all_matches(&self) -> Result<Vec<(ImagePair, Vec<FeatureMatch>)>> {
         let sql = "SELECT pair_id, rows, cols, data FROM matches ORDER BY pair_id";
         self.collect_rows(sql, [], "reading matches", |db, row| {
             let (pair_id, m) = db.matches_from_row(row, "matches")?;
@@ -560,7 +560,7 @@ impl Database {
     }
 
     /// Every `two_view_geometries` row as stored: ((smaller id, larger id), geometry).
-    pub fn all_two_view_geometries(&self) -> Result<Vec<((u32, u32), TwoViewGeometry)>> {
+    pub fn all_two_view_geometries(&self) -> Result<Vec<(ImagePair, TwoViewGeometry)>> {
         let sql = format!(
             "SELECT {} FROM two_view_geometries ORDER BY pair_id",
             self.geometry_columns()
@@ -601,7 +601,7 @@ impl Database {
             .map_err(|e| self.ctx().err("reading pairs", e))?;
         let bytes = blob_or_null(data).map_err(|e| self.corrupt(table, key.clone(), e))?;
         // COLMAP writes an empty match list as rows = 0 (cols 2) and NULL data.
-        if rows == 0 && bytes.map_or(true, |b| b.is_empty()) {
+        if rows == 0 && bytes.is_none_or(|b| b.is_empty()) {
             return Ok((pair_id, Vec::new()));
         }
         if cols != 2 {
@@ -713,3 +713,6 @@ impl Database {
 pub(crate) fn pair_id_sql(pair_id: u64) -> i64 {
     i64::try_from(pair_id).unwrap_or(i64::MAX)
 }
+
+#[cfg(test)]
+mod tests;

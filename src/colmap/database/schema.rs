@@ -44,8 +44,7 @@ pub(crate) const CREATE_IMAGES: &str = concat!(
     "CONSTRAINT image_id_check CHECK(image_id >= 0 and image_id < 2147483647),",
     "FOREIGN KEY(camera_id) REFERENCES cameras(camera_id))",
 );
-pub(crate) const CREATE_INDEX_NAME: &str =
-    concat!("CREATE UNIQUE INDEX index_name ON images(name)",);
+pub(crate) const CREATE_INDEX_NAME: &str = "CREATE UNIQUE INDEX index_name ON images(name)";
 pub(crate) const CREATE_KEYPOINTS: &str = concat!(
     "CREATE TABLE keypoints   (image_id  INTEGER  PRIMARY KEY  NOT NULL,",
     "    rows      INTEGER               NOT NULL,",

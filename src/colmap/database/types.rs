@@ -34,6 +34,9 @@ pub fn pair_id_to_image_ids(pair_id: u64) -> (u32, u32) {
     )
 }
 
+/// Two image ids; as returned for stored rows, the smaller first.
+pub type ImagePair = (u32, u32);
+
 /// Whether COLMAP stores the pair (image_id1, image_id2) swapped: when id1 > id2.
 pub fn should_swap_image_pair(image_id1: u32, image_id2: u32) -> bool {
     image_id1 > image_id2
@@ -94,7 +97,7 @@ pub struct Keypoints {
 impl Keypoints {
     /// Row-major values; `cols` must be 2, 4 or 6 and divide `data.len()`.
     pub fn new(cols: usize, data: Vec<f32>) -> Option<Self> {
-        if matches!(cols, 2 | 4 | 6) && data.len() % cols == 0 {
+        if matches!(cols, 2 | 4 | 6) && data.len().is_multiple_of(cols) {
             Some(Self { cols, data })
         } else {
             None
@@ -147,7 +150,7 @@ pub struct Descriptors {
 impl Descriptors {
     /// Row-major bytes; `cols` must be positive and divide `data.len()`.
     pub fn new(cols: usize, data: Vec<u8>, feature_type: Option<i64>) -> Option<Self> {
-        if cols > 0 && data.len() % cols == 0 {
+        if cols > 0 && data.len().is_multiple_of(cols) {
             Some(Self {
                 cols,
                 data,
