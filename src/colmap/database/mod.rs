@@ -23,6 +23,10 @@
 //!   against its `rows`/`cols`; a disagreement is [`DatabaseError::Corrupt`] naming the
 //!   table and row, never a panic or an oversized allocation.
 //!
+//! - On 3.12+ databases tiepoint writes no `rigs`/`frames` rows: an image it adds has
+//!   no frame until COLMAP's own tools (feature extractor, `rig_configurator`) make one.
+//!   tiepoint's usual flow adds pair rows to images COLMAP already registered.
+//!
 //! Pixel convention: keypoints are stored in COLMAP pixels, the centre of the first
 //! pixel at (0.5, 0.5); this layer stores what it is given and converts nothing.
 mod blob;
@@ -172,6 +176,20 @@ impl Database {
         }
         let conn = connect(path, OpenFlags::SQLITE_OPEN_READ_WRITE, options)?;
         Self::from_connection(conn, path, options)
+    }
+
+    /// Opens an existing COLMAP database for reading only (e.g. another run's database
+    /// that supplies pairs); any write through it fails.
+    pub fn open_read_only(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        if !path.is_file() {
+            return Err(DatabaseError::NotFound {
+                path: path.to_path_buf(),
+            });
+        }
+        let options = OpenOptions::default();
+        let conn = connect(path, OpenFlags::SQLITE_OPEN_READ_ONLY, &options)?;
+        Self::from_connection(conn, path, &options)
     }
 
     /// Opens `path` if it exists, else creates it. An existing SQLite file without any

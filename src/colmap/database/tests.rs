@@ -101,8 +101,6 @@ fn corrupt_rows_are_typed_errors_naming_table_and_row() {
         "{err}"
     );
 
-    c.execute("UPDATE descriptors SET data = 'text'", [])
-        .expect("noop");
     c.execute(
         "INSERT INTO descriptors VALUES (1, 1, 128, 'not a blob')",
         [],
@@ -272,4 +270,29 @@ fn open_errors_name_the_file() {
     let db = Database::open_or_create(&empty).expect("empty file gets the schema");
     assert_eq!(db.generation(), SchemaGeneration::V3_8);
     assert_eq!(db.user_version(), COLMAP_3_8_USER_VERSION);
+}
+
+#[test]
+fn read_only_databases_are_never_written() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("ro.db");
+    {
+        let mut db = Database::create(&path).expect("create");
+        let mut w = db.writer(false).expect("writer");
+        let cam = w.add_camera(&camera()).expect("camera");
+        w.add_image(&image("a.png", cam)).expect("image");
+        w.add_image(&image("b.png", cam)).expect("image");
+        w.commit().expect("commit");
+    }
+    let before = std::fs::read(&path).expect("read");
+    let mut db = Database::open_read_only(&path).expect("open");
+    assert_eq!(db.images().expect("images").len(), 2);
+    let result = db
+        .writer(false)
+        .and_then(|mut w| w.write_matches(1, 2, &[[0, 0]]).map(|_| w))
+        .and_then(|w| w.commit());
+    let err = result.expect_err("read-only");
+    assert!(err.to_string().contains("ro.db"), "{err}");
+    drop(db);
+    assert_eq!(std::fs::read(&path).expect("read"), before);
 }

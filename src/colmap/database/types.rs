@@ -127,7 +127,8 @@ impl Keypoints {
 
     /// Row `i` (all its columns).
     pub fn row(&self, i: usize) -> Option<&[f32]> {
-        self.data.get(i * self.cols..(i + 1) * self.cols)
+        let start = i.checked_mul(self.cols)?;
+        self.data.get(start..start.checked_add(self.cols)?)
     }
 
     /// Position of keypoint `i` in COLMAP pixels.
@@ -174,7 +175,8 @@ impl Descriptors {
     }
 
     pub fn row(&self, i: usize) -> Option<&[u8]> {
-        self.data.get(i * self.cols..(i + 1) * self.cols)
+        let start = i.checked_mul(self.cols)?;
+        self.data.get(start..start.checked_add(self.cols)?)
     }
 }
 
