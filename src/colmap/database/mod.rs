@@ -23,6 +23,10 @@
 //!   against its `rows`/`cols`; a disagreement is [`DatabaseError::Corrupt`] naming the
 //!   table and row, never a panic or an oversized allocation.
 //!
+//! - On 3.12+ databases tiepoint writes no `rigs`/`frames` rows: an image it adds has
+//!   no frame until COLMAP's own tools (feature extractor, `rig_configurator`) make one.
+//!   tiepoint's usual flow adds pair rows to images COLMAP already registered.
+//!
 //! Pixel convention: keypoints are stored in COLMAP pixels, the centre of the first
 //! pixel at (0.5, 0.5); this layer stores what it is given and converts nothing.
 mod blob;
@@ -45,8 +49,8 @@ pub use error::DatabaseError;
 pub use schema::{SchemaGeneration, COLMAP_3_8_USER_VERSION};
 pub use types::{
     image_ids_to_pair_id, pair_id_to_image_ids, should_swap_image_pair, CameraRecord, Descriptors,
-    FeatureMatch, ImagePriors, ImageRecord, Keypoints, Mat3, RelativePose, TwoViewConfig,
-    TwoViewGeometry, MAX_NUM_IMAGES,
+    FeatureMatch, ImagePair, ImagePriors, ImageRecord, Keypoints, Mat3, RelativePose,
+    TwoViewConfig, TwoViewGeometry, MAX_NUM_IMAGES,
 };
 pub use writer::{WriteOutcome, WriteReport, Writer};
 
@@ -172,6 +176,20 @@ impl Database {
         }
         let conn = connect(path, OpenFlags::SQLITE_OPEN_READ_WRITE, options)?;
         Self::from_connection(conn, path, options)
+    }
+
+    /// Opens an existing COLMAP database for reading only (e.g. another run's database
+    /// that supplies pairs); any write through it fails.
+    pub fn open_read_only(path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        if !path.is_file() {
+            return Err(DatabaseError::NotFound {
+                path: path.to_path_buf(),
+            });
+        }
+        let options = OpenOptions::default();
+        let conn = connect(path, OpenFlags::SQLITE_OPEN_READ_ONLY, &options)?;
+        Self::from_connection(conn, path, &options)
     }
 
     /// Opens `path` if it exists, else creates it. An existing SQLite file without any
@@ -511,7 +529,7 @@ impl Database {
     }
 
     /// Every `matches` row as stored: ((smaller id, larger id), matches), by pair id.
-    pub fn all_matches(&self) -> Result<Vec<((u32, u32), Vec<FeatureMatch>)>> {
+    pub fn all_matches(&self) -> Result<Vec<(ImagePair, Vec<FeatureMatch>)>> {
         let sql = "SELECT pair_id, rows, cols, data FROM matches ORDER BY pair_id";
         self.collect_rows(sql, [], "reading matches", |db, row| {
             let (pair_id, m) = db.matches_from_row(row, "matches")?;
@@ -560,7 +578,7 @@ impl Database {
     }
 
     /// Every `two_view_geometries` row as stored: ((smaller id, larger id), geometry).
-    pub fn all_two_view_geometries(&self) -> Result<Vec<((u32, u32), TwoViewGeometry)>> {
+    pub fn all_two_view_geometries(&self) -> Result<Vec<(ImagePair, TwoViewGeometry)>> {
         let sql = format!(
             "SELECT {} FROM two_view_geometries ORDER BY pair_id",
             self.geometry_columns()
@@ -601,7 +619,7 @@ impl Database {
             .map_err(|e| self.ctx().err("reading pairs", e))?;
         let bytes = blob_or_null(data).map_err(|e| self.corrupt(table, key.clone(), e))?;
         // COLMAP writes an empty match list as rows = 0 (cols 2) and NULL data.
-        if rows == 0 && bytes.map_or(true, |b| b.is_empty()) {
+        if rows == 0 && bytes.is_none_or(|b| b.is_empty()) {
             return Ok((pair_id, Vec::new()));
         }
         if cols != 2 {
@@ -713,3 +731,6 @@ impl Database {
 pub(crate) fn pair_id_sql(pair_id: u64) -> i64 {
     i64::try_from(pair_id).unwrap_or(i64::MAX)
 }
+
+#[cfg(test)]
+mod tests;
