@@ -27,7 +27,7 @@ use crate::geometry::Rigid3;
 
 #[derive(Debug, thiserror::Error)]
 pub enum GtError {
-    #[error("cannot read ground truth {path}: {source}")]
+    #[error("cannot read ground truth {path}")]
     Io {
         path: PathBuf,
         #[source]
@@ -39,7 +39,7 @@ pub enum GtError {
     Empty { path: PathBuf },
     #[error("ground truth {path}: image {name} appears twice")]
     DuplicateName { path: PathBuf, name: String },
-    #[error("ground truth {path}: reading it as a COLMAP model: {source}")]
+    #[error("ground truth {path}: reading it as a COLMAP model")]
     Model {
         path: PathBuf,
         #[source]

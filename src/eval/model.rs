@@ -26,7 +26,7 @@ pub enum ModelEvalError {
         "model has {matched} images named as in the ground truth; the alignment needs at least 3"
     )]
     TooFewMatched { matched: usize },
-    #[error("aligning the model's camera centres to the ground truth: {0}")]
+    #[error("aligning the model's camera centres to the ground truth")]
     Alignment(#[from] SimilarityError),
 }
 

@@ -60,7 +60,7 @@ impl Default for PairEvalOptions {
 
 #[derive(Debug, thiserror::Error)]
 pub enum PairEvalError {
-    #[error("pair {name1} / {name2}: {source}")]
+    #[error("pair {name1} / {name2}: estimating the relative pose")]
     Estimation {
         name1: String,
         name2: String,
