@@ -61,7 +61,9 @@ step() {
     printf '%-20s %8.1f s\n' "$name" "$(awk -v a="$start" -v b="$end" 'BEGIN { print b - a }')"
 }
 
-echo "COLMAP SIFT baseline: $images -> $workspace ($("$colmap_bin" -h 2>/dev/null | grep -m1 -o 'COLMAP [0-9.]*' || echo colmap))"
+help_text=$("$colmap_bin" -h 2>/dev/null || true)
+version=$(printf '%s\n' "$help_text" | sed -n 's/.*\(COLMAP [0-9][0-9.]*\).*/\1/p' | sed -n 1p)
+echo "COLMAP SIFT baseline: $images -> $workspace (${version:-colmap, version unknown})"
 step feature_extractor feature_extractor \
     --database_path "$database" --image_path "$images" \
     --ImageReader.single_camera 1 --SiftExtraction.use_gpu 0
