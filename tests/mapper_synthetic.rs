@@ -297,3 +297,72 @@ fn mapper_registers_every_image_with_pixel_noise_and_uncalibrated_pairs() {
         "camera distances off by {max_rel_dist}"
     );
 }
+
+fn tiepoint_status(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
+        .args(args)
+        .output()
+        .expect("spawning tiepoint");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn read(p: &Path) -> Vec<u8> {
+    std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// `tiepoint synth` never replaces what exists without `--overwrite`, never deletes a
+/// user's other files even with it, and is deterministic for a seed. No colmap needed.
+#[test]
+fn synth_output_is_deterministic_and_never_overwritten_silently() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let a = dir.path().join("a");
+    let b = dir.path().join("b");
+    tiepoint(&["synth", "--output_path", s(&a), "--seed", "4"]);
+    tiepoint(&["synth", "--output_path", s(&b), "--seed", "4"]);
+    for f in ["cameras.txt", "images.txt", "points3D.txt"] {
+        assert_eq!(
+            read(&a.join("gt").join(f)),
+            read(&b.join("gt").join(f)),
+            "{f} differs for one seed"
+        );
+    }
+    let images_before = read(&a.join("gt/images.txt"));
+    let db_before = read(&a.join("database.db"));
+
+    let (code, stderr) = tiepoint_status(&["synth", "--output_path", s(&a), "--seed", "5"]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("--overwrite"), "{stderr}");
+    assert_eq!(read(&a.join("gt/images.txt")), images_before);
+    assert_eq!(read(&a.join("database.db")), db_before);
+
+    tiepoint(&[
+        "synth",
+        "--output_path",
+        s(&a),
+        "--seed",
+        "5",
+        "--overwrite",
+    ]);
+    assert_ne!(
+        read(&a.join("gt/images.txt")),
+        images_before,
+        "--overwrite did not replace"
+    );
+
+    // A folder holding something else is never replaced, even with --overwrite.
+    std::fs::write(b.join("notes.txt"), "mine").expect("write");
+    let (code, stderr) = tiepoint_status(&[
+        "synth",
+        "--output_path",
+        s(&b),
+        "--seed",
+        "5",
+        "--overwrite",
+    ]);
+    assert_eq!(code, 2, "{stderr}");
+    assert_eq!(read(&b.join("notes.txt")), b"mine");
+    assert_eq!(read(&b.join("gt/images.txt")), images_before);
+}

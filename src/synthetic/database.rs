@@ -26,8 +26,11 @@ pub enum SceneDatabaseError {
     #[error(transparent)]
     Database(#[from] DatabaseError),
     /// Rows of the scene existed already; nothing was written.
-    #[error("database {path} already holds rows the synthetic scene would write ({}); nothing was written", .existing.join("; "))]
-    NotEmpty { path: String, existing: Vec<String> },
+    #[error("database {} already holds rows the synthetic scene would write ({}); nothing was written", .path.display(), .existing.join("; "))]
+    NotEmpty {
+        path: std::path::PathBuf,
+        existing: Vec<String>,
+    },
     #[error("synthetic scene: {0}")]
     Scene(#[from] super::SyntheticError),
 }
@@ -72,7 +75,7 @@ pub fn write_scene_database(
     options: &SceneDatabaseOptions,
 ) -> Result<SceneDatabaseSummary, SceneDatabaseError> {
     let rec = &scene.reconstruction;
-    let path = db.path().display().to_string();
+    let path = db.path().to_path_buf();
     // Geometries first: an unknown image is the scene's error, before any write.
     let mut geometries = Vec::with_capacity(scene.correspondences.len());
     for (&(id1, id2), matches) in &scene.correspondences {

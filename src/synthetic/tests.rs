@@ -502,3 +502,96 @@ fn other_colmap_models_project_consistently() {
     }
     assert!(checked > 1000, "{checked}");
 }
+
+/// The database holds exactly the scene: cameras, images, float32 keypoints, and per
+/// pair the matches and a geometry with the exact E, F and pose; nothing else.
+#[test]
+fn scene_database_round_trips_through_the_database_layer() {
+    use crate::colmap::database::{Database, TwoViewConfig};
+    let s = scene(&SceneOptions {
+        seed: 2,
+        ..SceneOptions::default()
+    });
+    let mut db = Database::in_memory().expect("database");
+    let summary =
+        write_scene_database(&s, &mut db, &SceneDatabaseOptions::default()).expect("write");
+    let rec = &s.reconstruction;
+    assert_eq!(summary.cameras, rec.cameras.len());
+    assert_eq!(summary.images, rec.images.len());
+    assert_eq!(summary.pairs, s.correspondences.len());
+    let cameras = db.cameras().expect("cameras");
+    assert_eq!(cameras.len(), rec.cameras.len());
+    for c in &cameras {
+        let truth = &rec.cameras[&c.camera_id];
+        assert_eq!(
+            (c.model, c.width, c.height),
+            (truth.model, truth.width, truth.height)
+        );
+        assert_eq!(c.params, truth.params);
+        assert!(c.prior_focal_length);
+    }
+    let images = db.images().expect("images");
+    assert_eq!(images.len(), rec.images.len());
+    for image in &images {
+        let truth = &rec.images[&image.image_id];
+        assert_eq!(
+            (image.name.as_str(), image.camera_id),
+            (truth.name.as_str(), truth.camera_id)
+        );
+        let keypoints = db
+            .keypoints(image.image_id)
+            .expect("read")
+            .expect("keypoints");
+        assert_eq!(keypoints.rows(), truth.points2d.len());
+        for (i, p) in truth.points2d.iter().enumerate() {
+            assert_eq!(keypoints.xy(i), Some([p.xy[0] as f32, p.xy[1] as f32]));
+        }
+    }
+    assert_eq!(
+        db.all_matches().expect("matches").len(),
+        s.correspondences.len()
+    );
+    for (&(a, b), matches) in &s.correspondences {
+        // Asked in reverse, the layer swaps back: the stored orientation is (a, b).
+        let reversed = db.two_view_geometry(b, a).expect("read").expect("geometry");
+        let back: Vec<[u32; 2]> = reversed
+            .inlier_matches
+            .iter()
+            .map(|m| [m[1], m[0]])
+            .collect();
+        assert_eq!(&back, matches);
+        let g = db.two_view_geometry(a, b).expect("read").expect("geometry");
+        assert_eq!(g.config, TwoViewConfig::Calibrated);
+        assert_eq!(&g.inlier_matches, matches);
+        assert_eq!(db.matches(a, b).expect("read").as_ref(), Some(matches));
+        let exact = s.pair_geometry(a, b).expect("pair");
+        let flat = |m: [[f64; 3]; 3]| m.concat();
+        assert_eq!(g.e.map(|e| e.to_vec()), Some(flat(exact.e)));
+        assert_eq!(g.f.map(|f| f.to_vec()), Some(flat(exact.f)));
+        let pose = g.cam2_from_cam1.expect("pose");
+        assert_eq!((pose.qvec, pose.tvec), (exact.qvec, exact.tvec));
+    }
+}
+
+/// Writing a scene over rows that exist fails, names them, and changes nothing.
+#[test]
+fn scene_database_refuses_existing_rows_and_rolls_back() {
+    use crate::colmap::database::Database;
+    let s = scene(&SceneOptions::default());
+    let mut db = Database::in_memory().expect("database");
+    write_scene_database(&s, &mut db, &SceneDatabaseOptions::default()).expect("first write");
+    let before = db.all_two_view_geometries().expect("read").len();
+    let other = scene(&SceneOptions {
+        seed: 9,
+        ..SceneOptions::default()
+    });
+    match write_scene_database(&other, &mut db, &SceneDatabaseOptions::default()) {
+        Err(SceneDatabaseError::NotEmpty { existing, .. }) => assert!(!existing.is_empty()),
+        other => panic!("expected NotEmpty, got {other:?}"),
+    }
+    let after = db.all_two_view_geometries().expect("read");
+    assert_eq!(after.len(), before);
+    // The first scene's rows, not the second's.
+    let (pair, g) = &after[0];
+    assert_eq!(&g.inlier_matches, &s.correspondences[pair]);
+}
