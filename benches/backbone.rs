@@ -3,10 +3,12 @@
 //!     cargo bench --bench backbone                  # 1024x768 and 1440x1056, 2 threads
 //!     cargo bench --bench backbone -- --threads 2 --reps 5 --sizes 1024x768,1440x1056
 //!
-//! Prints, per size: Rust ms/image (median), the PyTorch reference's ms/image
+//! Prints, per size: Rust ms/image (median and min over `--reps`), the PyTorch
+//! reference's ms/image (median and min)
 //! with the same thread count (`scripts/xfeat_bench_torch.py` run with
 //! `/usr/bin/python3`, the wheel unzipped at `$XFEAT_WHEEL_DIR`, default
-//! /tmp/xfeat_wheel) and their ratio; the machine's sgemm GFLOP/s measured here
+//! /tmp/xfeat_wheel) and both ratios (on a shared machine the min is the one
+//! least disturbed by other load); the machine's sgemm GFLOP/s measured here
 //! with the same `gemm` crate (1024³, threads as above); and each convolution
 //! layer's achieved GFLOP/s. Weights are found as the binary finds them.
 //! Sizes are the network input (multiples of 32): 1024 px → 1024x768,
@@ -68,9 +70,12 @@ fn torch_ms(
         Ok(o) if o.status.success() => {
             let s = String::from_utf8_lossy(&o.stdout);
             println!("  {}", s.trim());
-            s.split_whitespace()
-                .find_map(|t| t.strip_prefix("median="))
-                .and_then(|v| v.parse().ok())
+            let field = |key: &str| {
+                s.split_whitespace()
+                    .find_map(|t| t.strip_prefix(key))
+                    .and_then(|v| v.parse::<f64>().ok())
+            };
+            Some((field("median=")?, field("min=")?))
         }
         Ok(o) => {
             println!(
@@ -146,14 +151,16 @@ fn main() {
             times.push(t.elapsed().as_secs_f64());
             std::hint::black_box(f);
         }
+        let rust_min = times.iter().copied().fold(f64::MAX, f64::min);
         let rust_s = median(times);
         let flops = net.conv_flops(w, h);
         println!(
-            "{w}x{h}: rust {:.1} ms/image, conv {:.2} GFLOP -> {:.1} GFLOP/s ({:.0}% of sgemm)",
+            "{w}x{h}: rust median {:.1} ms/image (min {:.1}), conv {:.2} GFLOP -> {:.1} GFLOP/s at the min ({:.0}% of sgemm)",
             rust_s * 1e3,
+            rust_min * 1e3,
             flops / 1e9,
-            flops / rust_s / 1e9,
-            100.0 * flops / rust_s / 1e9 / peak
+            flops / rust_min / 1e9,
+            100.0 * flops / rust_min / 1e9 / peak
         );
         let (_, prof) = net
             .dense_features_profiled(&gray)
@@ -171,11 +178,13 @@ fn main() {
                 println!("    {:<16} {:7.2} ms", t.name, t.seconds * 1e3);
             }
         }
-        if let Some(tms) = torch_ms(w, h, threads, reps, &weights) {
+        if let Some((tmed, tmin)) = torch_ms(w, h, threads, reps, &weights) {
             println!(
-                "{w}x{h}: torch {tms:.1} ms/image, rust/torch time ratio {:.2} (speed-up {:.2}x)",
-                rust_s * 1e3 / tms,
-                tms / (rust_s * 1e3)
+                "{w}x{h}: torch median {tmed:.1} ms/image (min {tmin:.1}); rust/torch time ratio: \
+                 median {:.3}, min {:.3} (speed-up {:.2}x at the min)",
+                rust_s * 1e3 / tmed,
+                rust_min * 1e3 / tmin,
+                tmin / (rust_min * 1e3)
             );
         }
     }

@@ -118,6 +118,14 @@ impl Conv2d {
 
     pub fn forward(&self, input: &FeatureMap) -> FeatureMap {
         debug_assert_eq!(input.c, self.c_in);
+        if self.c_in <= DIRECT_MAX_C_IN {
+            match self.c_out {
+                4 => return direct_conv::<4>(self, input),
+                8 => return direct_conv::<8>(self, input),
+                24 => return direct_conv::<24>(self, input),
+                _ => {}
+            }
+        }
         let (oh, ow) = self.out_dims(input.h, input.w);
         let mut out = FeatureMap::zeros(oh, ow, self.c_out);
         let kk = self.k * self.k * self.c_in;
@@ -181,6 +189,164 @@ impl Conv2d {
                     }
                 }
             }
+        }
+    }
+}
+
+/// Layers with at most this many input channels (XFeat's first four, `skip1`)
+/// run as a direct convolution: there the `im2col` matrix is narrow (K ≤ 72)
+/// and the output has 4–24 channels, shapes on which an sgemm kernel idles.
+const DIRECT_MAX_C_IN: usize = 8;
+
+/// Direct convolution vectorised across the `CO` output channels: per output
+/// pixel, one accumulator row updated by each `(ky, kx, c_in)` tap.
+fn direct_conv<const CO: usize>(conv: &Conv2d, input: &FeatureMap) -> FeatureMap {
+    let (oh, ow) = conv.out_dims(input.h, input.w);
+    let mut out = FeatureMap::zeros(oh, ow, CO);
+    let weight: Vec<[f32; CO]> = conv
+        .weight
+        .chunks_exact(CO)
+        .map(|r| {
+            let mut a = [0.0f32; CO];
+            a.copy_from_slice(r);
+            a
+        })
+        .collect();
+    let mut bias = [0.0f32; CO];
+    bias.copy_from_slice(&conv.bias);
+    #[cfg(target_arch = "x86_64")]
+    let fast = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+    #[cfg(not(target_arch = "x86_64"))]
+    let fast = false;
+    out.data
+        .par_chunks_mut(ow * CO)
+        .enumerate()
+        .for_each(|(oy, row)| {
+            #[cfg(target_arch = "x86_64")]
+            if fast {
+                // SAFETY: the CPU supports AVX2 and FMA (checked above).
+                unsafe { direct_row_avx2::<CO>(conv, input, &weight, &bias, oy, row) };
+                return;
+            }
+            let _ = fast;
+            direct_row::<CO>(conv, input, &weight, &bias, oy, row);
+        });
+    out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn direct_row_avx2<const CO: usize>(
+    conv: &Conv2d,
+    input: &FeatureMap,
+    weight: &[[f32; CO]],
+    bias: &[f32; CO],
+    oy: usize,
+    row: &mut [f32],
+) {
+    direct_row::<CO>(conv, input, weight, bias, oy, row);
+}
+
+#[inline(always)]
+fn direct_row<const CO: usize>(
+    conv: &Conv2d,
+    input: &FeatureMap,
+    weight: &[[f32; CO]],
+    bias: &[f32; CO],
+    oy: usize,
+    row: &mut [f32],
+) {
+    let (k, s, pad, c) = (conv.k, conv.stride, conv.pad as isize, conv.c_in);
+    if c == 1 && s == 1 {
+        return direct_row_single_channel::<CO>(conv, input, weight, bias, oy, row);
+    }
+    for (ox, px) in row.chunks_exact_mut(CO).enumerate() {
+        let mut acc = *bias;
+        let ix0 = (ox * s) as isize - pad;
+        let interior = ix0 >= 0 && ix0 + k as isize <= input.w as isize;
+        for ky in 0..k {
+            let iy = (oy * s + ky) as isize - pad;
+            if iy < 0 || iy >= input.h as isize {
+                continue;
+            }
+            let row_base = iy as usize * input.w;
+            if interior {
+                // The k taps of this kernel row are contiguous in HWC.
+                let start = (row_base + ix0 as usize) * c;
+                let vals = &input.data[start..start + k * c];
+                let taps = &weight[ky * k * c..(ky + 1) * k * c];
+                for (v, w) in vals.iter().zip(taps) {
+                    for o in 0..CO {
+                        acc[o] = v.mul_add(w[o], acc[o]);
+                    }
+                }
+                continue;
+            }
+            for kx in 0..k {
+                let ix = ix0 + kx as isize;
+                if ix < 0 || ix >= input.w as isize {
+                    continue;
+                }
+                let start = (row_base + ix as usize) * c;
+                let vals = &input.data[start..start + c];
+                let taps = &weight[(ky * k + kx) * c..(ky * k + kx) * c + c];
+                for (v, w) in vals.iter().zip(taps) {
+                    for o in 0..CO {
+                        acc[o] = v.mul_add(w[o], acc[o]);
+                    }
+                }
+            }
+        }
+        if conv.relu {
+            for a in acc.iter_mut() {
+                *a = a.max(0.0);
+            }
+        }
+        px.copy_from_slice(&acc);
+    }
+}
+
+/// Single input channel, stride 1: vectorised along the row instead (one
+/// output plane row per channel from zero-padded input rows), then
+/// interleaved into HWC.
+#[inline(always)]
+fn direct_row_single_channel<const CO: usize>(
+    conv: &Conv2d,
+    input: &FeatureMap,
+    weight: &[[f32; CO]],
+    bias: &[f32; CO],
+    oy: usize,
+    row: &mut [f32],
+) {
+    let (k, pad) = (conv.k, conv.pad);
+    let ow = row.len() / CO;
+    let padded_w = ow + k - 1;
+    let mut rows = vec![0.0f32; k * padded_w];
+    for ky in 0..k {
+        let iy = (oy + ky) as isize - pad as isize;
+        if iy < 0 || iy >= input.h as isize {
+            continue;
+        }
+        let src = &input.data[iy as usize * input.w..(iy as usize + 1) * input.w];
+        let dst = &mut rows[ky * padded_w..(ky + 1) * padded_w];
+        // Input column ix lands at ix + pad; columns beyond the input stay 0.
+        let n = input.w.min(padded_w - pad);
+        dst[pad..pad + n].copy_from_slice(&src[..n]);
+    }
+    let mut plane = vec![0.0f32; ow];
+    for o in 0..CO {
+        plane.fill(bias[o]);
+        for ky in 0..k {
+            for kx in 0..k {
+                let w = weight[ky * k + kx][o];
+                let src = &rows[ky * padded_w + kx..ky * padded_w + kx + ow];
+                for (p, v) in plane.iter_mut().zip(src) {
+                    *p = v.mul_add(w, *p);
+                }
+            }
+        }
+        for (x, p) in plane.iter().enumerate() {
+            row[x * CO + o] = if conv.relu { p.max(0.0) } else { *p };
         }
     }
 }
@@ -345,19 +511,35 @@ pub fn sgemm_parallel(
 /// eps 1e-5, no affine), accumulated in f64.
 pub fn instance_norm(data: &[f32]) -> Vec<f32> {
     let n = data.len().max(1) as f64;
-    let mean = data.iter().map(|v| *v as f64).sum::<f64>() / n;
+    let chunk = 1 << 16;
+    let mean = data
+        .par_chunks(chunk)
+        .map(|c| c.iter().map(|v| *v as f64).sum::<f64>())
+        .sum::<f64>()
+        / n;
     let var = data
-        .iter()
-        .map(|v| {
-            let d = *v as f64 - mean;
-            d * d
+        .par_chunks(chunk)
+        .map(|c| {
+            c.iter()
+                .map(|v| {
+                    let d = *v as f64 - mean;
+                    d * d
+                })
+                .sum::<f64>()
         })
         .sum::<f64>()
         / n;
     let inv = 1.0 / (var + NORM_EPS).sqrt();
-    data.iter()
-        .map(|v| ((*v as f64 - mean) * inv) as f32)
-        .collect()
+    let (mean, inv) = (mean as f32, inv as f32);
+    let mut out = vec![0.0f32; data.len()];
+    out.par_chunks_mut(chunk)
+        .zip(data.par_chunks(chunk))
+        .for_each(|(o, d)| {
+            for (o, v) in o.iter_mut().zip(d) {
+                *o = (v - mean) * inv;
+            }
+        });
+    out
 }
 
 /// `nn.AvgPool2d(f, stride=f)` on a single-channel `h × w` image (floor mode).
@@ -479,6 +661,9 @@ mod tests {
             (10, 10, 5, 3, 1, 1, 0),
             (16, 16, 1, 6, 8, 8, 0),
             (70, 65, 24, 64, 3, 2, 1),
+            (33, 31, 4, 8, 3, 2, 1),
+            (12, 12, 1, 24, 1, 1, 0),
+            (20, 18, 16, 8, 3, 1, 1),
         ] {
             let input = FeatureMap {
                 h,
