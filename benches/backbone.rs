@@ -44,13 +44,14 @@ fn sgemm_gflops(threads: usize) -> f64 {
     2.0 * (n * n * n) as f64 / best / 1e9
 }
 
+/// The reference's (median, min) ms per image.
 fn torch_ms(
     w: usize,
     h: usize,
     threads: usize,
     reps: usize,
     weights: &std::path::Path,
-) -> Option<f64> {
+) -> Option<(f64, f64)> {
     let wheel = std::env::var("XFEAT_WHEEL_DIR").unwrap_or_else(|_| "/tmp/xfeat_wheel".into());
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/xfeat_bench_torch.py");
     let out = Command::new("/usr/bin/python3")
