@@ -23,6 +23,20 @@ use tiepoint::matcher::preprocess::GrayImage32;
 use tiepoint::matcher::weights_path::resolve_weights;
 use tiepoint::util::rng::Rng;
 
+/// CPU seconds (user + system, all threads) this process has used so far,
+/// from `/proc/self/stat` (Linux; `None` elsewhere). Under contention from
+/// other processes this is steadier than wall time.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the
+    // 14th and 15th fields overall, in clock ticks (USER_HZ = 100 on Linux).
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -76,6 +90,9 @@ fn torch_ms(
                     .find_map(|t| t.strip_prefix(key))
                     .and_then(|v| v.parse::<f64>().ok())
             };
+            if let Some(c) = field("cpu=") {
+                println!("  torch cpu {c:.1} ms/image (user+system, all threads)");
+            }
             Some((field("median=")?, field("min=")?))
         }
         Ok(o) => {
@@ -146,12 +163,16 @@ fn main() {
         .expect("image");
         net.dense_features(&gray).expect("warm-up");
         let mut times = Vec::new();
+        let cpu0 = process_cpu_seconds();
         for _ in 0..reps {
             let t = Instant::now();
             let f = net.dense_features(&gray).expect("forward");
             times.push(t.elapsed().as_secs_f64());
             std::hint::black_box(f);
         }
+        let rust_cpu = cpu0
+            .zip(process_cpu_seconds())
+            .map(|(a, b)| (b - a) / reps as f64);
         let rust_min = times.iter().copied().fold(f64::MAX, f64::min);
         let rust_s = median(times);
         let flops = net.conv_flops(w, h);
@@ -163,6 +184,12 @@ fn main() {
             flops / rust_min / 1e9,
             100.0 * flops / rust_min / 1e9 / peak
         );
+        if let Some(c) = rust_cpu {
+            println!(
+                "  rust cpu {:.1} ms/image (user+system, all threads)",
+                c * 1e3
+            );
+        }
         let (_, prof) = net
             .dense_features_profiled(&gray)
             .expect("profiled forward");

@@ -145,3 +145,37 @@ fn a_file_that_is_not_a_checkpoint_is_named_in_the_error() {
     let e = StateDict::load(&bogus).unwrap_err();
     assert!(e.to_string().contains("bogus.pt"), "{e}");
 }
+
+#[test]
+fn prepared_images_keep_their_scale_back_to_original_pixels() {
+    use tiepoint::matcher::preprocess::load_and_prepare;
+    let png = Path::new(FIXTURES).join("fixture.png");
+    // Already a multiple of 32 and below the limit: no resampling at all.
+    let same = load_and_prepare(&png, 1440).expect("prepare");
+    let direct = GrayImage32::from_dynamic(&image::open(&png).expect("fixture.png"));
+    assert_eq!(same.image, direct);
+    assert_eq!((same.scale_x, same.scale_y), (1.0, 1.0));
+    // Halved: 128x96, and network pixel centres map to original centres.
+    let half = load_and_prepare(&png, 128).expect("prepare");
+    assert_eq!((half.image.width, half.image.height), (128, 96));
+    assert_eq!((half.scale_x, half.scale_y), (2.0, 2.0));
+    assert_eq!(half.net_to_colmap(0.0, 0.0), (1.0, 1.0));
+    let Some(path) = weights() else { return };
+    let net = XFeat::load(&path).expect("load weights");
+    let f = net.dense_features(&half.image).expect("forward");
+    assert_eq!((f.h8, f.w8), (12, 16));
+    assert!(f.desc.iter().all(|v| v.is_finite()));
+    // An input that is not a multiple of 32 is refused, not padded silently.
+    let odd = GrayImage32::new(100, 64, vec![0.0; 6400]).unwrap();
+    assert!(net.dense_features(&odd).is_err());
+}
+
+#[test]
+fn an_unreadable_image_is_named_in_the_error() {
+    use tiepoint::matcher::preprocess::load_and_prepare;
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("broken.jpg");
+    std::fs::write(&bad, b"\xff\xd8 not really a jpeg").unwrap();
+    let e = load_and_prepare(&bad, 1440).unwrap_err();
+    assert!(e.to_string().contains("broken.jpg"), "{e}");
+}
