@@ -71,6 +71,18 @@ pub struct DenseFeatures {
 }
 
 impl DenseFeatures {
+    /// The descriptors scaled to unit L2 norm (cells of zero norm stay zero).
+    pub fn l2_normalized(&self) -> Vec<f32> {
+        let mut out = self.desc.clone();
+        for cell in out.chunks_exact_mut(DESC_DIM) {
+            let n = cell.iter().map(|v| v * v).sum::<f32>().sqrt();
+            if n > 0.0 {
+                cell.iter_mut().for_each(|v| *v /= n);
+            }
+        }
+        out
+    }
+
     /// The raw descriptor of cell (row `i`, column `j`).
     pub fn cell(&self, i: usize, j: usize) -> &[f32] {
         let k = (i * self.w8 + j) * DESC_DIM;
@@ -98,7 +110,8 @@ struct Block {
 #[derive(Debug, Clone)]
 pub struct XFeat {
     skip1: Conv2d,
-    blocks: [Block; 6],
+    /// `block1` … `block5`, `block_fusion`, in [`BLOCKS`] order.
+    blocks: Vec<Block>,
     heatmap_head: Vec<Conv2d>,
     keypoint_head: Vec<Conv2d>,
     fine: Vec<Linear>,
@@ -190,10 +203,6 @@ impl XFeat {
         blocks[5]
             .layers
             .push(plain_conv(sd, "block_fusion.2", 64, 64)?);
-        let blocks: [Block; 6] = match blocks.try_into() {
-            Ok(b) => b,
-            Err(_) => unreachable!("BLOCKS has six entries"),
-        };
         let heatmap_head = vec![
             basic_layer(sd, "heatmap_head.0", (64, 64, 1, 1, 0))?,
             basic_layer(sd, "heatmap_head.1", (64, 64, 1, 1, 0))?,
