@@ -260,7 +260,54 @@ fn direct_row<const CO: usize>(
     if c == 1 && s == 1 {
         return direct_row_single_channel::<CO>(conv, input, weight, bias, oy, row);
     }
-    for (ox, px) in row.chunks_exact_mut(CO).enumerate() {
+    // Output columns whose k×k window lies inside the input horizontally run
+    // four at a time: four independent accumulator chains share each weight
+    // load (one chain would wait on FMA latency).
+    let ow = row.len() / CO;
+    let ox_lo = (pad as usize).div_ceil(s).min(ow);
+    let ox_hi = if input.w + pad as usize >= k {
+        ((input.w + pad as usize - k) / s + 1).clamp(ox_lo, ow)
+    } else {
+        ox_lo
+    };
+    let blocked_end = ox_lo + (ox_hi - ox_lo) / 4 * 4;
+    for ox in (ox_lo..blocked_end).step_by(4) {
+        let mut acc = [*bias; 4];
+        let ix0 = ox * s - pad as usize;
+        let kc = k * c;
+        for ky in 0..k {
+            let iy = (oy * s + ky) as isize - pad;
+            if iy < 0 || iy >= input.h as isize {
+                continue;
+            }
+            let base = (iy as usize * input.w + ix0) * c;
+            let taps = &weight[ky * kc..(ky + 1) * kc];
+            let v0 = &input.data[base..base + kc];
+            let v1 = &input.data[base + s * c..base + s * c + kc];
+            let v2 = &input.data[base + 2 * s * c..base + 2 * s * c + kc];
+            let v3 = &input.data[base + 3 * s * c..base + 3 * s * c + kc];
+            for j in 0..kc {
+                let w = &taps[j];
+                let (a0, a1, a2, a3) = (v0[j], v1[j], v2[j], v3[j]);
+                for o in 0..CO {
+                    acc[0][o] = a0.mul_add(w[o], acc[0][o]);
+                    acc[1][o] = a1.mul_add(w[o], acc[1][o]);
+                    acc[2][o] = a2.mul_add(w[o], acc[2][o]);
+                    acc[3][o] = a3.mul_add(w[o], acc[3][o]);
+                }
+            }
+        }
+        for (p, a) in acc.iter_mut().enumerate() {
+            if conv.relu {
+                for v in a.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+            row[(ox + p) * CO..(ox + p + 1) * CO].copy_from_slice(a);
+        }
+    }
+    for ox in (0..ox_lo).chain(blocked_end..ow) {
+        let px = &mut row[ox * CO..(ox + 1) * CO];
         let mut acc = *bias;
         let ix0 = (ox * s) as isize - pad;
         let interior = ix0 >= 0 && ix0 + k as isize <= input.w as isize;
