@@ -10,7 +10,7 @@
 //! /tmp/xfeat_wheel) and both ratios (on a shared machine the min is the one
 //! least disturbed by other load); the machine's sgemm GFLOP/s measured here
 //! with the same `gemm` crate (1024³, threads as above); and each convolution
-//! layer's achieved GFLOP/s. Weights are found as the binary finds them.
+//! layer's achieved GFLOP/s; and the fine head's rate on 8192 pairs. Weights are found as the binary finds them.
 //! Sizes are the network input (multiples of 32): 1024 px → 1024x768,
 //! 1440 px → 1440x1056 for 4:3 photos.
 
@@ -153,6 +153,27 @@ fn main() {
     let net = XFeat::load(&weights).expect("load weights");
     let peak = sgemm_gflops(threads);
     println!("threads {threads}; sgemm (gemm crate, 1024^3): {peak:.1} GFLOP/s");
+    {
+        // Fine head on a batch of descriptor pairs, as after coarse matching.
+        let n = 8192;
+        let mut rng = Rng::new(3);
+        let fa: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
+        let fb: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
+        net.fine_logits(&fa, &fb, n).expect("fine head");
+        let mut best = f64::MAX;
+        for _ in 0..3 {
+            let t = Instant::now();
+            std::hint::black_box(net.fine_logits(&fa, &fb, n).expect("fine head"));
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        let flops = 2.0 * n as f64 * (128.0 * 512.0 + 3.0 * 512.0 * 512.0 + 512.0 * 64.0);
+        println!(
+            "fine head: {n} pairs in {:.1} ms ({:.2} us/pair, {:.1} GFLOP/s)",
+            best * 1e3,
+            best * 1e6 / n as f64,
+            flops / best / 1e9
+        );
+    }
     for (w, h) in sizes {
         let mut rng = Rng::new(0);
         let gray = GrayImage32::new(

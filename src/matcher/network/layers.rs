@@ -5,7 +5,10 @@
 //!   pixel's channels are contiguous: a convolution is `im2col` (rows = output
 //!   pixels, columns = `(ky, kx, c_in)`) times a `K × C_out` weight matrix, and the
 //!   final descriptor map needs no transpose.
-//! - Convolutions run tile by tile over output pixels: each tile's `im2col` block
+//! - Layers with at most 8 input channels and 4, 8 or 24 outputs (XFeat's
+//!   first four and `skip1`) run as direct convolutions vectorised over output
+//!   channels (AVX2/FMA when the CPU has them, detected at run time).
+//! - Other convolutions run tile by tile over output pixels: each tile's `im2col` block
 //!   (about 512 KiB) stays in cache while the `gemm` crate's single-threaded sgemm
 //!   consumes it; rayon spreads tiles over the threads. Bias (from folded batch
 //!   norm) is written first and accumulated into; ReLU is applied in cache.
@@ -57,6 +60,7 @@ pub struct Conv2d {
 
 impl Conv2d {
     /// Builds from a PyTorch weight `[C_out, C_in, k, k]` (row-major) and bias.
+    #[allow(clippy::too_many_arguments)]
     pub fn from_torch(
         weight: &[f32],
         bias: Option<&[f32]>,
