@@ -20,6 +20,9 @@ Writes (all float32 little-endian, channel-last):
     fine_a.f32, fine_b.f32   16 x 64 descriptor pairs fed to the fine head
     fine_logits.f32    16 x 64 fine-head logits of concat(fine_a, fine_b)
     golden.json        shapes, torch version, command
+    tiny_state.pt      a small torch.save state dict exercising the .pt reader:
+                       a transposed (non-contiguous) view, a view with a storage
+                       offset sharing its storage, and an int64 tensor
 The input is the PNG read back as float RGB / 255 (the network averages the
 channels itself, as XFeat's model does).
 """
@@ -114,6 +117,15 @@ def main():
     write("fine_a.f32", fa)
     write("fine_b.f32", fb)
     write("fine_logits.f32", logits)
+    base = torch.arange(12, dtype=torch.float32)
+    tiny = {
+        "transposed": base[:6].reshape(2, 3).t(),        # [[0,3],[1,4],[2,5]]
+        "offset": base[7:10],                            # [7,8,9], same storage
+        "steps": torch.tensor([1, 2, 3], dtype=torch.int64),
+        "scalar_half": torch.tensor(0.5),
+    }
+    torch.save(tiny, os.path.join(args.out, "tiny_state.pt"))
+
     meta = {
         "torch_version": torch.__version__,
         "python": sys.version.split()[0],

@@ -179,3 +179,18 @@ fn an_unreadable_image_is_named_in_the_error() {
     let e = load_and_prepare(&bad, 1440).unwrap_err();
     assert!(e.to_string().contains("broken.jpg"), "{e}");
 }
+
+/// `tiny_state.pt` (written by the golden script with `torch.save`): values
+/// known by construction from `torch.arange(12)`.
+#[test]
+fn state_dict_reader_honours_strides_offsets_and_dtypes() {
+    let sd = StateDict::load(&Path::new(FIXTURES).join("tiny_state.pt")).expect("tiny_state.pt");
+    let t = sd.get("transposed", &[3, 2]).expect("transposed");
+    assert_eq!(t.data, vec![0.0, 3.0, 1.0, 4.0, 2.0, 5.0]);
+    let o = sd.get("offset", &[3]).expect("offset");
+    assert_eq!(o.data, vec![7.0, 8.0, 9.0]);
+    let s = sd.get("scalar_half", &[]).expect("scalar");
+    assert_eq!(s.data, vec![0.5]);
+    // int64 tensors are not materialised as floats.
+    assert!(!sd.tensors.contains_key("steps"));
+}
