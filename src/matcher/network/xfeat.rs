@@ -20,6 +20,10 @@
 //! (not L2-normalised) dense descriptors (`extractDense` → `refine_matches`),
 //! so [`DenseFeatures::desc`] holds raw descriptors too.
 //!
+//! Threads: the forward pass and the fine head use the current rayon pool
+//! (wrap calls in `ThreadPool::install` to bound them); one `XFeat` may be
+//! shared between threads.
+//!
 //! Descriptor layout (the contract with coarse/fine matching): cell (row `i`,
 //! column `j`) of the `h8 × w8` grid is at `desc[(i * w8 + j) * 64 .. + 64]`.
 //! Cell (i, j) corresponds to the network-input pixel block with top-left pixel
