@@ -3,12 +3,14 @@
 //!     cargo bench --bench backbone                  # 1024x768 and 1440x1056, 2 threads
 //!     cargo bench --bench backbone -- --threads 2 --reps 5 --sizes 1024x768,1440x1056
 //!
-//! Prints, per size: Rust ms/image (median), the PyTorch reference's ms/image
+//! Prints, per size: Rust ms/image (median and min over `--reps`), the PyTorch
+//! reference's ms/image (median and min)
 //! with the same thread count (`scripts/xfeat_bench_torch.py` run with
 //! `/usr/bin/python3`, the wheel unzipped at `$XFEAT_WHEEL_DIR`, default
-//! /tmp/xfeat_wheel) and their ratio; the machine's sgemm GFLOP/s measured here
+//! /tmp/xfeat_wheel) and both ratios (on a shared machine the min is the one
+//! least disturbed by other load); the machine's sgemm GFLOP/s measured here
 //! with the same `gemm` crate (1024³, threads as above); and each convolution
-//! layer's achieved GFLOP/s. Weights are found as the binary finds them.
+//! layer's achieved GFLOP/s; and the fine head's rate on 8192 pairs. Weights are found as the binary finds them.
 //! Sizes are the network input (multiples of 32): 1024 px → 1024x768,
 //! 1440 px → 1440x1056 for 4:3 photos.
 
@@ -20,6 +22,20 @@ use tiepoint::matcher::network::XFeat;
 use tiepoint::matcher::preprocess::GrayImage32;
 use tiepoint::matcher::weights_path::resolve_weights;
 use tiepoint::util::rng::Rng;
+
+/// CPU seconds (user + system, all threads) this process has used so far,
+/// from `/proc/self/stat` (Linux; `None` elsewhere). Under contention from
+/// other processes this is steadier than wall time.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the
+    // 14th and 15th fields overall, in clock ticks (USER_HZ = 100 on Linux).
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = f.get(11)?.parse().ok()?;
+    let stime: f64 = f.get(12)?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -42,13 +58,14 @@ fn sgemm_gflops(threads: usize) -> f64 {
     2.0 * (n * n * n) as f64 / best / 1e9
 }
 
+/// The reference's (median, min) ms per image.
 fn torch_ms(
     w: usize,
     h: usize,
     threads: usize,
     reps: usize,
     weights: &std::path::Path,
-) -> Option<f64> {
+) -> Option<(f64, f64)> {
     let wheel = std::env::var("XFEAT_WHEEL_DIR").unwrap_or_else(|_| "/tmp/xfeat_wheel".into());
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/xfeat_bench_torch.py");
     let out = Command::new("/usr/bin/python3")
@@ -68,9 +85,15 @@ fn torch_ms(
         Ok(o) if o.status.success() => {
             let s = String::from_utf8_lossy(&o.stdout);
             println!("  {}", s.trim());
-            s.split_whitespace()
-                .find_map(|t| t.strip_prefix("median="))
-                .and_then(|v| v.parse().ok())
+            let field = |key: &str| {
+                s.split_whitespace()
+                    .find_map(|t| t.strip_prefix(key))
+                    .and_then(|v| v.parse::<f64>().ok())
+            };
+            if let Some(c) = field("cpu=") {
+                println!("  torch cpu {c:.1} ms/image (user+system, all threads)");
+            }
+            Some((field("median=")?, field("min=")?))
         }
         Ok(o) => {
             println!(
@@ -130,6 +153,27 @@ fn main() {
     let net = XFeat::load(&weights).expect("load weights");
     let peak = sgemm_gflops(threads);
     println!("threads {threads}; sgemm (gemm crate, 1024^3): {peak:.1} GFLOP/s");
+    {
+        // Fine head on a batch of descriptor pairs, as after coarse matching.
+        let n = 8192;
+        let mut rng = Rng::new(3);
+        let fa: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
+        let fb: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
+        net.fine_logits(&fa, &fb, n).expect("fine head");
+        let mut best = f64::MAX;
+        for _ in 0..3 {
+            let t = Instant::now();
+            std::hint::black_box(net.fine_logits(&fa, &fb, n).expect("fine head"));
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        let flops = 2.0 * n as f64 * (128.0 * 512.0 + 3.0 * 512.0 * 512.0 + 512.0 * 64.0);
+        println!(
+            "fine head: {n} pairs in {:.1} ms ({:.2} us/pair, {:.1} GFLOP/s)",
+            best * 1e3,
+            best * 1e6 / n as f64,
+            flops / best / 1e9
+        );
+    }
     for (w, h) in sizes {
         let mut rng = Rng::new(0);
         let gray = GrayImage32::new(
@@ -140,21 +184,33 @@ fn main() {
         .expect("image");
         net.dense_features(&gray).expect("warm-up");
         let mut times = Vec::new();
+        let cpu0 = process_cpu_seconds();
         for _ in 0..reps {
             let t = Instant::now();
             let f = net.dense_features(&gray).expect("forward");
             times.push(t.elapsed().as_secs_f64());
             std::hint::black_box(f);
         }
+        let rust_cpu = cpu0
+            .zip(process_cpu_seconds())
+            .map(|(a, b)| (b - a) / reps as f64);
+        let rust_min = times.iter().copied().fold(f64::MAX, f64::min);
         let rust_s = median(times);
         let flops = net.conv_flops(w, h);
         println!(
-            "{w}x{h}: rust {:.1} ms/image, conv {:.2} GFLOP -> {:.1} GFLOP/s ({:.0}% of sgemm)",
+            "{w}x{h}: rust median {:.1} ms/image (min {:.1}), conv {:.2} GFLOP -> {:.1} GFLOP/s at the min ({:.0}% of sgemm)",
             rust_s * 1e3,
+            rust_min * 1e3,
             flops / 1e9,
-            flops / rust_s / 1e9,
-            100.0 * flops / rust_s / 1e9 / peak
+            flops / rust_min / 1e9,
+            100.0 * flops / rust_min / 1e9 / peak
         );
+        if let Some(c) = rust_cpu {
+            println!(
+                "  rust cpu {:.1} ms/image (user+system, all threads)",
+                c * 1e3
+            );
+        }
         let (_, prof) = net
             .dense_features_profiled(&gray)
             .expect("profiled forward");
@@ -171,11 +227,13 @@ fn main() {
                 println!("    {:<16} {:7.2} ms", t.name, t.seconds * 1e3);
             }
         }
-        if let Some(tms) = torch_ms(w, h, threads, reps, &weights) {
+        if let Some((tmed, tmin)) = torch_ms(w, h, threads, reps, &weights) {
             println!(
-                "{w}x{h}: torch {tms:.1} ms/image, rust/torch time ratio {:.2} (speed-up {:.2}x)",
-                rust_s * 1e3 / tms,
-                tms / (rust_s * 1e3)
+                "{w}x{h}: torch median {tmed:.1} ms/image (min {tmin:.1}); rust/torch time ratio: \
+                 median {:.3}, min {:.3} (speed-up {:.2}x at the min)",
+                rust_s * 1e3 / tmed,
+                rust_min * 1e3 / tmin,
+                tmin / (rust_min * 1e3)
             );
         }
     }
