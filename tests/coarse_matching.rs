@@ -189,6 +189,7 @@ fn compare(
     p_tol: f64,
 ) -> usize {
     let ref_matches = reference.matches(f64::from(threshold));
+    let mut worst_rel = 0.0f64;
     let clear = |p: f64, m: f64| m > margin && (p.ln() - f64::from(threshold).ln()).abs() > margin;
     for &(i, j, p, mg) in &ref_matches {
         if clear(p, mg) {
@@ -203,6 +204,7 @@ fn compare(
         let (i, j) = (o.idx_a as usize, o.idx_b as usize);
         let p_ref = reference.lp(i, j).exp();
         let rel = (f64::from(o.confidence) - p_ref).abs() / p_ref;
+        worst_rel = worst_rel.max(rel);
         assert!(
             rel <= p_tol,
             "P({i}, {j}) = {} vs {p_ref}: rel {rel:e}",
@@ -218,6 +220,11 @@ fn compare(
             );
         }
     }
+    eprintln!(
+        "{} matches ({} in the reference), worst relative P error {worst_rel:.2e}",
+        ours.len(),
+        ref_matches.len()
+    );
     ref_matches.len()
 }
 
@@ -252,6 +259,10 @@ fn normalisers_match_the_f64_reference() {
                 worst = worst.max((g - w).abs() / w.abs().max(1.0));
             }
             // f32 products of |S| up to ~50: a few 1e-6 relative.
+            eprintln!(
+                "n={n} m={m} normalize={}: worst lse error {worst:.2e}",
+                opts.normalize
+            );
             assert!(worst < 2e-5, "n={n} m={m} {opts:?}: worst {worst:e}");
         }
     }
@@ -266,7 +277,9 @@ fn matches_agree_with_the_f64_reference_over_sizes() {
             let ours = match_coarse(&a, &b, DIM, &opts).unwrap();
             check_properties(&ours, n, m, opts.threshold);
             let want = reference(&a, &b, &opts);
-            let n_ref = compare(&ours, &want, opts.threshold, 1e-3, 1e-4);
+            // P's relative error is ≈ 2δS + δlse: f32 similarities of |S| up to ~120
+            // here (measured up to 1e-4); the exponential adds ≤ 5e-7.
+            let n_ref = compare(&ours, &want, opts.threshold, 1e-3, 4e-4);
             // The planted pairs are found.
             let found = pairs
                 .iter()
@@ -428,5 +441,6 @@ fn kernel_exponential_is_accurate() {
         let want = f64::from(x).exp();
         worst = worst.max((f64::from(exp_nonpositive(x)) - want).abs() / want);
     }
+    eprintln!("kernel exponential: worst relative error {worst:.2e}");
     assert!(worst < 5e-7, "worst relative error {worst:e}");
 }
