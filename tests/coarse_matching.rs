@@ -243,7 +243,7 @@ fn sizes() -> Vec<(usize, usize)> {
 #[test]
 fn normalisers_match_the_f64_reference() {
     for (seed, &(n, m)) in sizes().iter().enumerate() {
-        for opts in [CoarseOptions::default(), CoarseOptions::normalized()] {
+        for opts in [CoarseOptions::raw_as_trained(), CoarseOptions::default()] {
             let (a, b, _) = planted_pair(seed as u64 + 1, n, m, n.min(m) / 2, 0.1, 3.0);
             let got = log_normalizers(&a, &b, DIM, &opts).unwrap();
             let want = reference(&a, &b, &opts);
@@ -271,7 +271,7 @@ fn normalisers_match_the_f64_reference() {
 #[test]
 fn matches_agree_with_the_f64_reference_over_sizes() {
     for (seed, &(n, m)) in sizes().iter().enumerate() {
-        for opts in [CoarseOptions::default(), CoarseOptions::normalized()] {
+        for opts in [CoarseOptions::raw_as_trained(), CoarseOptions::default()] {
             let planted = n.min(m) * 2 / 3;
             let (a, b, pairs) = planted_pair(100 + seed as u64, n, m, planted, 0.15, 3.0);
             let ours = match_coarse(&a, &b, DIM, &opts).unwrap();
@@ -327,7 +327,7 @@ fn weak_signal_keeps_only_confident_pairs_like_the_reference() {
 fn exact_duplicates_break_ties_by_lowest_index() {
     let (n, m) = (400, 1200);
     let (mut a, mut b, _) = planted_pair(11, n, m, 0, 0.0, 1.0);
-    let opts = CoarseOptions::normalized();
+    let opts = CoarseOptions::default();
     let copy_row = |dst: &mut Vec<f32>, to: usize, src: &[f32], from: usize| {
         let row: Vec<f32> = src[from * DIM..(from + 1) * DIM].to_vec();
         dst[to * DIM..(to + 1) * DIM].copy_from_slice(&row);
@@ -428,7 +428,7 @@ fn bad_inputs_are_named() {
     );
     let huge = vec![1.0e18f32; DIM];
     assert!(matches!(
-        match_coarse(&huge, &huge, DIM, &opts),
+        match_coarse(&huge, &huge, DIM, &CoarseOptions::raw_as_trained()),
         Err(CoarseError::SimilarityOverflow { .. })
     ));
 }

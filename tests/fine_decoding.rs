@@ -1,8 +1,8 @@
 //! Fine decoding with known shifts: synthetic logits peaked at a known window cell must
-//! give the pixel coordinates derived by hand from the stated convention (bin middle
-//! `+0.5` from the cell's corner pixel at network resolution, then
-//! `(u + 0.5) · original / network` per axis), in both directions, with non-unit
-//! resize ratios that differ per axis.
+//! give the pixel coordinates derived by hand from the stated convention (moved point at
+//! the bin middle `x + 0.5` from its cell's first pixel, held point at its cell centre
+//! `+3.5`, at network resolution; then `(u + 0.5) · original / network` per axis), in both
+//! directions, with non-unit resize ratios that differ per axis.
 use tiepoint::matcher::coarse::CoarseMatch;
 use tiepoint::matcher::fine::{
     decode_offset, refine_bidirectional, Anchor, FineError, FineOptions, GridGeometry, Image,
@@ -127,19 +127,31 @@ fn known_shift_in_both_directions_with_non_unit_ratios() {
     assert_eq!(out.len(), 2);
     let (rax, ray) = (1000.0 / 640.0, 750.0 / 480.0);
     let (rbx, rby) = (3000.0 / 960.0, 1000.0 / 352.0);
-    // Corners in network pixels: A (136, 80), B (800, 248).
+    // First pixels in network pixels: A (136, 80), B (800, 248); held points at +3.5.
     let b_anchored = out.iter().find(|m| m.anchor == Anchor::B).unwrap();
     let want_a = [(136.0 + 5.5 + 0.5) * rax, (80.0 + 2.5 + 0.5) * ray];
-    let want_b = [(800.0 + 0.5) * rbx, (248.0 + 0.5) * rby];
+    let want_b = [(803.5 + 0.5) * rbx, (251.5 + 0.5) * rby];
     assert!(close(b_anchored.point_a, want_a, 1e-9), "{b_anchored:?}");
     assert!(close(b_anchored.point_b, want_b, 1e-9), "{b_anchored:?}");
     let a_anchored = out.iter().find(|m| m.anchor == Anchor::A).unwrap();
-    let want_a = [(136.0 + 0.5) * rax, (80.0 + 0.5) * ray];
+    let want_a = [(139.5 + 0.5) * rax, (83.5 + 0.5) * ray];
     let want_b = [(800.0 + 1.5 + 0.5) * rbx, (248.0 + 6.5 + 0.5) * rby];
     assert!(close(a_anchored.point_a, want_a, 1e-9), "{a_anchored:?}");
     assert!(close(a_anchored.point_b, want_b, 1e-9), "{a_anchored:?}");
     assert_eq!((a_anchored.cell_a, a_anchored.cell_b), (cell_a, cell_b));
     assert_eq!(a_anchored.coarse_confidence, 0.8);
+    // The wheel's convention: held at the corner, bin x at x − 4.
+    let wheel = FineOptions {
+        origin: WindowOrigin::WheelCentred,
+        ..opts
+    };
+    let out =
+        refine_bidirectional(&coarse, &logits_ab, &logits_ba, &GRID_A, &GRID_B, &wheel).unwrap();
+    let b_anchored = out.iter().find(|m| m.anchor == Anchor::B).unwrap();
+    let want_a = [(136.0 + 1.0 + 0.5) * rax, (80.0 - 2.0 + 0.5) * ray];
+    let want_b = [(800.0 + 0.5) * rbx, (248.0 + 0.5) * rby];
+    assert!(close(b_anchored.point_a, want_a, 1e-9), "{b_anchored:?}");
+    assert!(close(b_anchored.point_b, want_b, 1e-9), "{b_anchored:?}");
 }
 
 #[test]
