@@ -16,18 +16,23 @@
 //! At 1440 px a pair has N = M ≈ 21,600 cells: the full matrix would be 1.9 GB. The
 //! matcher streams over `TILE_ROWS × TILE_COLS` tiles of `S`, each computed by the `gemm`
 //! crate (single-threaded per tile; rayon runs blocks of row tiles in parallel):
-//! - pass 1 computes every row's and every column's log-sum-exp with an online max
-//!   (a tile's maxima and `Σ e^{S − max}` in f32, merged into f64 running values);
-//!   column statistics are reduced per row block and merged in block order;
+//! - pass 1 computes every row's and every column's log-sum-exp with an online max:
+//!   per tile, `e^{S − T}` once per element against the tile's maximum `T`, summed along
+//!   rows and columns in f32 (a row or column whose own maximum is more than 60 below
+//!   `T` is re-summed against its own maximum, so no term leaves f32's normal range),
+//!   merged into f64 running values; column statistics are reduced per row block and
+//!   merged in block order;
 //! - pass 2 recomputes the tiles and finds per row `argmax_j (S − lse_col/2)` and per
 //!   column `argmax_i (S − lse_row/2)` (both equal to the argmax of `ln P`);
 //! - the mutual pairs get `P` from an f64 dot product and the f64 normalisers.
 //!
 //! Memory is O((N + M)·d + blocks·M + threads·tile): the row blocks are capped at
 //! [`MAX_ROW_BLOCKS`], so nothing grows with N×M. The exponential is a branch-free
-//! Cody–Waite + degree-6 polynomial (relative error ≈ 2e-7 over the range used,
-//! checked in the tests against `f64::exp`), vectorised by the compiler inside kernels
-//! compiled for AVX-512 / AVX2+FMA and chosen at run time (a portable build otherwise).
+//! Cody–Waite + degree-6 polynomial (relative error ≤ 2.5e-7 on [−87, 0], checked in
+//! the tests against `f64::exp`; it moves `ln P` by under 1e-6), vectorised by the
+//! compiler inside kernels compiled for AVX-512 / AVX2+FMA and chosen at run time (a
+//! portable build otherwise). The final `P`'s error is dominated by the f32 similarities
+//! (relative ≈ 1e-6·|S|, measured against an f64 reference in the tests).
 //!
 //! # Normalisation and temperature (decided, with the reason)
 //! The paper's τ = 0.1 belongs to its own network, whose coarse features went through
@@ -411,9 +416,9 @@ fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize, product: &Product) -
         .par_iter()
         .map(|&(r0, r1)| {
             let mut tile = vec![0.0f32; TILE_ROWS * TILE_COLS];
-            let mut t_row_max = vec![0.0f32; TILE_ROWS];
+            let mut t_row_ref = vec![0.0f32; TILE_ROWS];
             let mut t_row_sum = vec![0.0f32; TILE_ROWS];
-            let mut t_col_max = vec![0.0f32; TILE_COLS];
+            let mut t_col_ref = vec![0.0f32; TILE_COLS];
             let mut t_col_sum = vec![0.0f32; TILE_COLS];
             let mut col = vec![Lse::EMPTY; m];
             let mut lse_rows = Vec::with_capacity(r1 - r0);
@@ -431,16 +436,16 @@ fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize, product: &Product) -
                         s,
                         tr,
                         tc,
-                        &mut t_row_max[..tr],
+                        &mut t_row_ref[..tr],
                         &mut t_row_sum[..tr],
-                        &mut t_col_max[..tc],
+                        &mut t_col_ref[..tc],
                         &mut t_col_sum[..tc],
                     );
                     for (r, acc) in row.iter_mut().enumerate() {
-                        acc.merge(f64::from(t_row_max[r]), f64::from(t_row_sum[r]));
+                        acc.merge(f64::from(t_row_ref[r]), f64::from(t_row_sum[r]));
                     }
                     for (c, acc) in col[ct..ct + tc].iter_mut().enumerate() {
-                        acc.merge(f64::from(t_col_max[c]), f64::from(t_col_sum[c]));
+                        acc.merge(f64::from(t_col_ref[c]), f64::from(t_col_sum[c]));
                     }
                     ct += tc;
                 }
@@ -545,24 +550,41 @@ mod kernels {
     /// 1.5·2^23: adding it rounds to the nearest integer, held in the low mantissa bits.
     const ROUND: f32 = 12_582_912.0;
 
-    /// e^x for x ≤ 0 down to −87 (clamped below), relative error ≈ 2e-7.
     #[inline(always)]
-    pub(super) fn exp_neg(x: f32) -> f32 {
+    fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+        if FMA {
+            a.mul_add(b, c)
+        } else {
+            a * b + c
+        }
+    }
+
+    /// e^x for x ≤ 0 down to −87 (clamped below), relative error ≈ 2.5e-7. `FMA` only in
+    /// kernels compiled with FMA (elsewhere `mul_add` would be a library call).
+    #[inline(always)]
+    pub(super) fn exp_neg<const FMA: bool>(x: f32) -> f32 {
         let x = if x < -87.0 { -87.0 } else { x };
-        let k = x * LOG2E + ROUND;
+        let k = madd::<FMA>(x, LOG2E, ROUND);
         let n = k - ROUND;
-        let r = (x - n * LN2_HI) - n * LN2_LO;
+        let r = madd::<FMA>(n, -LN2_LO, madd::<FMA>(n, -LN2_HI, x));
         let p = 1.0 / 720.0;
-        let p = p * r + 1.0 / 120.0;
-        let p = p * r + 1.0 / 24.0;
-        let p = p * r + 1.0 / 6.0;
-        let p = p * r + 0.5;
-        let p = p * r + 1.0;
-        let p = p * r + 1.0;
+        let p = madd::<FMA>(p, r, 1.0 / 120.0);
+        let p = madd::<FMA>(p, r, 1.0 / 24.0);
+        let p = madd::<FMA>(p, r, 1.0 / 6.0);
+        let p = madd::<FMA>(p, r, 0.5);
+        let p = madd::<FMA>(p, r, 1.0);
+        let p = madd::<FMA>(p, r, 1.0);
         // k's bits are those of ROUND plus n; the biased exponent of 2^n is n + 127.
         let n_int = (k.to_bits() as i32).wrapping_sub(0x4B40_0000);
         let two_n = f32::from_bits((n_int.wrapping_add(127) << 23) as u32);
         p * two_n
+    }
+
+    #[inline(always)]
+    fn exp_slice_body<const FMA: bool>(xs: &[f32], out: &mut [f32]) {
+        for (o, &x) in out.iter_mut().zip(xs) {
+            *o = exp_neg::<FMA>(x);
+        }
     }
 
     #[inline(always)]
@@ -574,25 +596,33 @@ mod kernels {
         }
     }
 
+    /// Rows or columns whose tile maximum lies more than this below the tile's maximum
+    /// get their sum recomputed against their own maximum (the shared one could leave
+    /// their terms below f32's normal range, e^−87).
+    const SHARED_REFERENCE_GAP: f32 = 60.0;
+
+    /// Per row and per column of the tile, a reference value `ref` and `Σ e^{S − ref}`.
+    /// One exponential per element: `ref` is the tile's maximum, except for rows and
+    /// columns far below it (see [`SHARED_REFERENCE_GAP`]), which use their own maximum.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn tile_stats_body(
+    fn tile_stats_body<const FMA: bool>(
         s: &[f32],
         tr: usize,
         tc: usize,
-        row_max: &mut [f32],
+        row_ref: &mut [f32],
         row_sum: &mut [f32],
-        col_max: &mut [f32],
+        col_ref: &mut [f32],
         col_sum: &mut [f32],
     ) {
-        col_max.fill(f32::NEG_INFINITY);
+        col_ref.fill(f32::NEG_INFINITY);
         col_sum.fill(0.0);
         // Sweep 1: maxima.
         for r in 0..tr {
             let row = &s[r * tc..(r + 1) * tc];
             let mut lanes = [f32::NEG_INFINITY; LANES];
             let mut chunks = row.chunks_exact(LANES);
-            let mut cmax_chunks = col_max.chunks_exact_mut(LANES);
+            let mut cmax_chunks = col_ref.chunks_exact_mut(LANES);
             for (v, cm) in (&mut chunks).zip(&mut cmax_chunks) {
                 for l in 0..LANES {
                     lanes[l] = max_f(lanes[l], v[l]);
@@ -604,39 +634,50 @@ mod kernels {
                 m = max_f(m, *v);
                 *cm = max_f(*cm, *v);
             }
-            row_max[r] = m;
+            row_ref[r] = m;
         }
-        // Sweep 2: sums of exponentials relative to the maxima.
+        let top = row_ref[..tr].iter().copied().fold(f32::NEG_INFINITY, max_f);
+        let floor = top - SHARED_REFERENCE_GAP;
+        // Sweep 2: one exponential per element, against the tile's maximum.
         for r in 0..tr {
             let row = &s[r * tc..(r + 1) * tc];
-            let rm = row_max[r];
             let mut lanes = [0.0f32; LANES];
             let mut chunks = row.chunks_exact(LANES);
-            let mut cmax_chunks = col_max.chunks_exact(LANES);
             let mut csum_chunks = col_sum.chunks_exact_mut(LANES);
-            for ((v, cm), cs) in (&mut chunks).zip(&mut cmax_chunks).zip(&mut csum_chunks) {
+            for (v, cs) in (&mut chunks).zip(&mut csum_chunks) {
                 for l in 0..LANES {
-                    lanes[l] += exp_neg(v[l] - rm);
-                    cs[l] += exp_neg(v[l] - cm[l]);
+                    let e = exp_neg::<FMA>(v[l] - top);
+                    lanes[l] += e;
+                    cs[l] += e;
                 }
             }
             let mut sum: f32 = lanes.iter().sum();
-            for ((v, cm), cs) in chunks
-                .remainder()
-                .iter()
-                .zip(cmax_chunks.remainder())
-                .zip(csum_chunks.into_remainder())
-            {
-                sum += exp_neg(*v - rm);
-                *cs += exp_neg(*v - *cm);
+            for (v, cs) in chunks.remainder().iter().zip(csum_chunks.into_remainder()) {
+                let e = exp_neg::<FMA>(*v - top);
+                sum += e;
+                *cs += e;
             }
-            row_sum[r] = sum;
+            if row_ref[r] >= floor {
+                row_sum[r] = sum;
+                row_ref[r] = top;
+            } else {
+                let own = row_ref[r];
+                row_sum[r] = row.iter().map(|&v| exp_neg::<FMA>(v - own)).sum();
+            }
+        }
+        for c in 0..tc {
+            if col_ref[c] >= floor {
+                col_ref[c] = top;
+            } else {
+                let own = col_ref[c];
+                col_sum[c] = (0..tr).map(|r| exp_neg::<FMA>(s[r * tc + c] - own)).sum();
+            }
         }
     }
 
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn tile_argmax_body(
+    fn tile_argmax_body<const FMA: bool>(
         s: &[f32],
         tr: usize,
         tc: usize,
@@ -722,12 +763,12 @@ mod kernels {
                     #[target_feature(enable = "avx512f")]
                     #[allow(clippy::too_many_arguments)]
                     unsafe fn avx512($($arg: $ty),*) {
-                        $body($($arg),*)
+                        $body::<true>($($arg),*)
                     }
                     #[target_feature(enable = "avx2,fma")]
                     #[allow(clippy::too_many_arguments)]
                     unsafe fn avx2($($arg: $ty),*) {
-                        $body($($arg),*)
+                        $body::<true>($($arg),*)
                     }
                     if std::is_x86_feature_detected!("avx512f") {
                         // SAFETY: the CPU supports AVX-512F (checked just above).
@@ -738,7 +779,7 @@ mod kernels {
                         return unsafe { avx2($($arg),*) };
                     }
                 }
-                $body($($arg),*)
+                $body::<false>($($arg),*)
             }
         };
     }
@@ -748,6 +789,8 @@ mod kernels {
         col_max: &mut [f32], col_sum: &mut [f32]
     ));
 
+    dispatch!(exp_slice, exp_slice_body, (xs: &[f32], out: &mut [f32]));
+
     dispatch!(tile_argmax, tile_argmax_body, (
         s: &[f32], tr: usize, tc: usize, row0: u32, col0: u32, half_row: &[f32],
         half_col: &[f32], row_val: &mut [f32], row_idx: &mut [u32], col_val: &mut [f32],
@@ -756,9 +799,11 @@ mod kernels {
 }
 
 /// The vectorised exponential used by the kernels, for its accuracy test
-/// (`e^x` for `x ≤ 0`, clamped at −87).
+/// (`e^x` for `x ≤ 0`, clamped at −87), as compiled for this CPU.
 pub fn exp_nonpositive(x: f32) -> f32 {
-    kernels::exp_neg(x)
+    let mut out = [0.0f32];
+    kernels::exp_slice(&[x], &mut out);
+    out[0]
 }
 
 #[cfg(test)]
