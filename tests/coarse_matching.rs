@@ -189,6 +189,7 @@ fn compare(
     p_tol: f64,
 ) -> usize {
     let ref_matches = reference.matches(f64::from(threshold));
+    let mut worst_rel = 0.0f64;
     let clear = |p: f64, m: f64| m > margin && (p.ln() - f64::from(threshold).ln()).abs() > margin;
     for &(i, j, p, mg) in &ref_matches {
         if clear(p, mg) {
@@ -203,6 +204,7 @@ fn compare(
         let (i, j) = (o.idx_a as usize, o.idx_b as usize);
         let p_ref = reference.lp(i, j).exp();
         let rel = (f64::from(o.confidence) - p_ref).abs() / p_ref;
+        worst_rel = worst_rel.max(rel);
         assert!(
             rel <= p_tol,
             "P({i}, {j}) = {} vs {p_ref}: rel {rel:e}",
@@ -218,6 +220,11 @@ fn compare(
             );
         }
     }
+    eprintln!(
+        "{} matches ({} in the reference), worst relative P error {worst_rel:.2e}",
+        ours.len(),
+        ref_matches.len()
+    );
     ref_matches.len()
 }
 
@@ -236,7 +243,7 @@ fn sizes() -> Vec<(usize, usize)> {
 #[test]
 fn normalisers_match_the_f64_reference() {
     for (seed, &(n, m)) in sizes().iter().enumerate() {
-        for opts in [CoarseOptions::default(), CoarseOptions::normalized()] {
+        for opts in [CoarseOptions::raw_as_trained(), CoarseOptions::default()] {
             let (a, b, _) = planted_pair(seed as u64 + 1, n, m, n.min(m) / 2, 0.1, 3.0);
             let got = log_normalizers(&a, &b, DIM, &opts).unwrap();
             let want = reference(&a, &b, &opts);
@@ -252,6 +259,10 @@ fn normalisers_match_the_f64_reference() {
                 worst = worst.max((g - w).abs() / w.abs().max(1.0));
             }
             // f32 products of |S| up to ~50: a few 1e-6 relative.
+            eprintln!(
+                "n={n} m={m} normalize={}: worst lse error {worst:.2e}",
+                opts.normalize
+            );
             assert!(worst < 2e-5, "n={n} m={m} {opts:?}: worst {worst:e}");
         }
     }
@@ -260,13 +271,15 @@ fn normalisers_match_the_f64_reference() {
 #[test]
 fn matches_agree_with_the_f64_reference_over_sizes() {
     for (seed, &(n, m)) in sizes().iter().enumerate() {
-        for opts in [CoarseOptions::default(), CoarseOptions::normalized()] {
+        for opts in [CoarseOptions::raw_as_trained(), CoarseOptions::default()] {
             let planted = n.min(m) * 2 / 3;
             let (a, b, pairs) = planted_pair(100 + seed as u64, n, m, planted, 0.15, 3.0);
             let ours = match_coarse(&a, &b, DIM, &opts).unwrap();
             check_properties(&ours, n, m, opts.threshold);
             let want = reference(&a, &b, &opts);
-            let n_ref = compare(&ours, &want, opts.threshold, 1e-3, 1e-4);
+            // P's relative error is ≈ 2δS + δlse: f32 similarities of |S| up to ~120
+            // here (measured up to 1e-4); the exponential adds ≤ 5e-7.
+            let n_ref = compare(&ours, &want, opts.threshold, 1e-3, 4e-4);
             // The planted pairs are found.
             let found = pairs
                 .iter()
@@ -314,7 +327,7 @@ fn weak_signal_keeps_only_confident_pairs_like_the_reference() {
 fn exact_duplicates_break_ties_by_lowest_index() {
     let (n, m) = (400, 1200);
     let (mut a, mut b, _) = planted_pair(11, n, m, 0, 0.0, 1.0);
-    let opts = CoarseOptions::normalized();
+    let opts = CoarseOptions::default();
     let copy_row = |dst: &mut Vec<f32>, to: usize, src: &[f32], from: usize| {
         let row: Vec<f32> = src[from * DIM..(from + 1) * DIM].to_vec();
         dst[to * DIM..(to + 1) * DIM].copy_from_slice(&row);
@@ -415,7 +428,7 @@ fn bad_inputs_are_named() {
     );
     let huge = vec![1.0e18f32; DIM];
     assert!(matches!(
-        match_coarse(&huge, &huge, DIM, &opts),
+        match_coarse(&huge, &huge, DIM, &CoarseOptions::raw_as_trained()),
         Err(CoarseError::SimilarityOverflow { .. })
     ));
 }
@@ -428,5 +441,6 @@ fn kernel_exponential_is_accurate() {
         let want = f64::from(x).exp();
         worst = worst.max((f64::from(exp_nonpositive(x)) - want).abs() / want);
     }
+    eprintln!("kernel exponential: worst relative error {worst:.2e}");
     assert!(worst < 5e-7, "worst relative error {worst:e}");
 }

@@ -5,8 +5,8 @@
 //! - [`preprocess`]: image loading, XFeat's grayscale, resizing to the network
 //!   size with the exact per-axis scale back to original pixels.
 //! - [`weights_path`]: where the weights are looked for.
-//! - [`coarse`]: dense dual-softmax matching with mutual nearest neighbours.
-//! - [`fine`]: decoding of the fine head's 8×8 window, bidirectional.
+//! - [`coarse`]: dense dual-softmax mutual-nearest-neighbour matching of two grids.
+//! - [`fine`]: decoding the fine head's offsets into bidirectional sub-pixel matches.
 //!
 //! Descriptor layout shared with coarse and fine matching: see
 //! [`network::xfeat`] (cell `(i, j)` at `desc[(i * w8 + j) * 64 ..]`, raw,
