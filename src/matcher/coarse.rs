@@ -267,8 +267,7 @@ pub fn log_normalizers(
     options: &CoarseOptions,
 ) -> Result<LogNormalizers, CoarseError> {
     let (a, b) = prepare_pair(desc_a, desc_b, dim, options)?;
-    let product = Product::new(&b, dim);
-    Ok(pass_normalizers(&a, &b, dim, &product))
+    Ok(pass_normalizers(&a, &b, dim))
 }
 
 /// Coarse mutual-nearest-neighbour matches of the dual softmax (eqs. 1–3).
@@ -285,9 +284,8 @@ pub fn match_coarse(
     if a.rows == 0 || b.rows == 0 {
         return Ok(Vec::new());
     }
-    let product = Product::new(&b, dim);
-    let norms = pass_normalizers(&a, &b, dim, &product);
-    let (row_best, col_best) = pass_argmax(&a, &b, dim, &norms, &product);
+    let norms = pass_normalizers(&a, &b, dim);
+    let (row_best, col_best) = pass_argmax(&a, &b, dim, &norms);
     let mut matches = Vec::new();
     for (i, &j) in row_best.iter().enumerate() {
         let j = j as usize;
@@ -324,32 +322,10 @@ fn row_blocks(rows: usize) -> Vec<(usize, usize)> {
         .collect()
 }
 
-/// How the tiles of `S` are computed: the `gemm` crate, one single-threaded call per
-/// tile. (A register-blocked AVX-512 kernel on B packed in 16-column panels was tried on
-/// this project's Xeon and cost 3.06 CPU s per 21,600² pair against gemm's 2.41, so it
-/// was dropped.)
-struct Product;
-
-impl Product {
-    fn new(_b: &Prepared, _dim: usize) -> Self {
-        Product
-    }
-
-    /// `dst (tr×tc, row-major) = a_rows (tr×dim) · (rows ct..ct+tc of B)ᵀ`.
-    fn tile(
-        &self,
-        a_rows: &[f32],
-        b: &Prepared,
-        ct: usize,
-        tc: usize,
-        dim: usize,
-        dst: &mut [f32],
-    ) {
-        gemm_tile(a_rows, &b.data[ct * dim..(ct + tc) * dim], dim, dst)
-    }
-}
-
-/// `dst (tr×tc, row-major) = a_rows (tr×dim) · b_rows (tc×dim)ᵀ`.
+/// `dst (tr×tc, row-major) = a_rows (tr×dim) · b_rows (tc×dim)ᵀ` with the `gemm` crate,
+/// single-threaded (the caller runs tiles in parallel). A register-blocked AVX-512
+/// kernel on B packed in 16-column panels was tried on this project's Xeon and cost
+/// 3.06 CPU s per 21,600² pair against gemm's (AVX2) 2.41, so it was dropped.
 fn gemm_tile(a_rows: &[f32], b_rows: &[f32], dim: usize, dst: &mut [f32]) {
     let tr = a_rows.len() / dim;
     let tc = b_rows.len() / dim;
@@ -409,7 +385,7 @@ impl Lse {
     }
 }
 
-fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize, product: &Product) -> LogNormalizers {
+fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize) -> LogNormalizers {
     let (n, m) = (a.rows, b.rows);
     let blocks = row_blocks(n);
     let results: Vec<(Vec<f64>, Vec<Lse>)> = blocks
@@ -431,7 +407,7 @@ fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize, product: &Product) -
                 while ct < m {
                     let tc = TILE_COLS.min(m - ct);
                     let s = &mut tile[..tr * tc];
-                    product.tile(a_rows, b, ct, tc, dim, s);
+                    gemm_tile(a_rows, &b.data[ct * dim..(ct + tc) * dim], dim, s);
                     kernels::tile_stats(
                         s,
                         tr,
@@ -476,7 +452,6 @@ fn pass_argmax(
     b: &Prepared,
     dim: usize,
     norms: &LogNormalizers,
-    product: &Product,
 ) -> (Vec<u32>, Vec<u32>) {
     let (n, m) = (a.rows, b.rows);
     let half_row: Vec<f32> = norms.lse_row.iter().map(|&v| (0.5 * v) as f32).collect();
@@ -501,7 +476,7 @@ fn pass_argmax(
                 while ct < m {
                     let tc = TILE_COLS.min(m - ct);
                     let s = &mut tile[..tr * tc];
-                    product.tile(a_rows, b, ct, tc, dim, s);
+                    gemm_tile(a_rows, &b.data[ct * dim..(ct + tc) * dim], dim, s);
                     kernels::tile_argmax(
                         s,
                         tr,
