@@ -34,6 +34,11 @@
 //! portable build otherwise). The final `P`'s error is dominated by the f32 similarities
 //! (relative ≈ 1e-6·|S|, measured against an f64 reference in the tests).
 //!
+//! # Cost (measured: `cargo bench --bench coarse`)
+//! N = M = 21,600, d = 64 on this project's 2-core Xeon, shared with other jobs: 2.1 CPU s
+//! per pair (≈ 1.05 s wall on two idle cores), 0.70 of the `gemm` crate's own rate on
+//! the same tiles by CPU time; peak RSS 40 MiB, against 1,780 MiB for the N×M matrix.
+//!
 //! # Normalisation and temperature (decided, with the reason)
 //! The paper's τ = 0.1 belongs to its own network, whose coarse features went through
 //! a learned projection. XFeat's descriptor head was trained with the dual softmax on
