@@ -37,7 +37,8 @@
 //! soft-argmax over the 3×3 cells around the argmax. Under the known warps the three
 //! gave the same median residuals to 0.03 px; the argmax's median error was 0.05–0.07 px
 //! larger. On Herz-Jesus-P8 (4 pairs, 1024 px) the paper's θf = 0.1 kept 24–38 % more
-//! fine matches than XFeat's 0.25, at a median epipolar distance 0.15–0.3 px (original pixels) larger.
+//! fine matches than XFeat's 0.25, at a median epipolar distance 0.15–0.3 px larger
+//! (original pixels).
 //!
 //! # Bidirectional, two anchors
 //! `MLP(f_A, f_B)` gives a correspondence anchored on B: B's point is held on its grid
