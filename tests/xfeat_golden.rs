@@ -102,6 +102,14 @@ fn dense_features_and_fine_head_match_pytorch() {
         &read_f32("keypoints.f32", cells * 65),
     );
 
+    // Skipping the keypoint head changes nothing else.
+    let g = net
+        .dense_features_without_keypoints(&gray)
+        .expect("forward");
+    assert_eq!(g.desc, f.desc);
+    assert_eq!(g.heatmap, f.heatmap);
+    assert!(g.keypoint_logits.is_empty());
+
     let n = 16;
     let fa = read_f32("fine_a.f32", n * DESC_DIM);
     let fb = read_f32("fine_b.f32", n * DESC_DIM);

@@ -70,7 +70,8 @@ pub struct DenseFeatures {
     /// Reliability heatmap (sigmoid), `h8 * w8`.
     pub heatmap: Vec<f32>,
     /// Keypoint logits, `h8 * w8 * 65` (64 positions `dy * 8 + dx` in the cell
-    /// plus XFeat's "no keypoint" bin).
+    /// plus XFeat's "no keypoint" bin); empty from
+    /// [`XFeat::dense_features_without_keypoints`].
     pub keypoint_logits: Vec<f32>,
 }
 
@@ -256,7 +257,17 @@ impl XFeat {
     /// Dense descriptors, heatmap and keypoint logits of a network-sized
     /// gray image (sides multiples of 32, see `preprocess::prepare`).
     pub fn dense_features(&self, gray: &GrayImage32) -> Result<DenseFeatures, NetworkError> {
-        self.forward(gray, None)
+        self.forward(gray, true, None)
+    }
+
+    /// As [`XFeat::dense_features`] without the keypoint head (detector-free
+    /// matching does not use it; about 6 % of the FLOPs):
+    /// `keypoint_logits` is left empty.
+    pub fn dense_features_without_keypoints(
+        &self,
+        gray: &GrayImage32,
+    ) -> Result<DenseFeatures, NetworkError> {
+        self.forward(gray, false, None)
     }
 
     /// As [`XFeat::dense_features`], recording each layer's time and FLOPs.
@@ -265,7 +276,7 @@ impl XFeat {
         gray: &GrayImage32,
     ) -> Result<(DenseFeatures, Vec<LayerTiming>), NetworkError> {
         let mut prof = Vec::new();
-        let f = self.forward(gray, Some(&mut prof))?;
+        let f = self.forward(gray, true, Some(&mut prof))?;
         Ok((f, prof))
     }
 
@@ -300,6 +311,7 @@ impl XFeat {
     fn forward(
         &self,
         gray: &GrayImage32,
+        with_keypoints: bool,
         prof: Option<&mut Vec<LayerTiming>>,
     ) -> Result<DenseFeatures, NetworkError> {
         let (width, height) = (gray.width, gray.height);
@@ -347,24 +359,29 @@ impl XFeat {
             "heatmap_head",
             self.heatmap_head.iter().map(|l| l.flops(h8, w8)).sum(),
         );
-        let mut kp = self.keypoint_head[0].forward(&x);
-        for l in &self.keypoint_head[1..] {
-            kp = l.forward(&kp);
-        }
-        prof.stamp(
-            "keypoint_head",
-            self.keypoint_head[0].flops(h, w)
-                + self.keypoint_head[1..]
-                    .iter()
-                    .map(|l| l.flops(h8, w8))
-                    .sum::<f64>(),
-        );
+        let keypoint_logits = if with_keypoints {
+            let mut kp = self.keypoint_head[0].forward(&x);
+            for l in &self.keypoint_head[1..] {
+                kp = l.forward(&kp);
+            }
+            prof.stamp(
+                "keypoint_head",
+                self.keypoint_head[0].flops(h, w)
+                    + self.keypoint_head[1..]
+                        .iter()
+                        .map(|l| l.flops(h8, w8))
+                        .sum::<f64>(),
+            );
+            kp.data
+        } else {
+            Vec::new()
+        };
         Ok(DenseFeatures {
             h8,
             w8,
             desc: feats.data,
             heatmap,
-            keypoint_logits: kp.data,
+            keypoint_logits,
         })
     }
 
