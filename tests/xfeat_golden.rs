@@ -202,3 +202,24 @@ fn state_dict_reader_honours_strides_offsets_and_dtypes() {
     // int64 tensors are not materialised as floats.
     assert!(!sd.tensors.contains_key("steps"));
 }
+
+/// Features are cached and reused across runs: the output must not depend on
+/// the thread count.
+#[test]
+fn features_do_not_depend_on_the_thread_count() {
+    let Some(path) = weights() else { return };
+    let net = XFeat::load(&path).expect("load weights");
+    let img = image::open(Path::new(FIXTURES).join("fixture.png")).expect("fixture.png");
+    let gray = GrayImage32::from_dynamic(&img);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        pool.install(|| net.dense_features(&gray).expect("forward"))
+    };
+    let (one, three) = (run(1), run(3));
+    assert_eq!(one.desc, three.desc);
+    assert_eq!(one.heatmap, three.heatmap);
+    assert_eq!(one.keypoint_logits, three.keypoint_logits);
+}

@@ -12,6 +12,9 @@
 //!   (about 512 KiB) stays in cache while the `gemm` crate's single-threaded sgemm
 //!   consumes it; rayon spreads tiles over the threads. Bias (from folded batch
 //!   norm) is written first and accumulated into; ReLU is applied in cache.
+//! - Deterministic: tiles are fixed by layer shape, not by the thread count,
+//!   and reductions add partial sums in a fixed order, so features are
+//!   bit-identical for any rayon pool size.
 //! - Eval-mode batch norm `(x − mean) / sqrt(var + eps)` (XFeat's BN has no affine
 //!   parameters) is folded into the preceding convolution or linear layer at load.
 //! - Bilinear resampling follows PyTorch's `F.interpolate(..., mode='bilinear',
@@ -563,23 +566,26 @@ pub fn sgemm_parallel(
 pub fn instance_norm(data: &[f32]) -> Vec<f32> {
     let n = data.len().max(1) as f64;
     let chunk = 1 << 16;
-    let mean = data
-        .par_chunks(chunk)
-        .map(|c| c.iter().map(|v| *v as f64).sum::<f64>())
-        .sum::<f64>()
-        / n;
-    let var = data
-        .par_chunks(chunk)
-        .map(|c| {
-            c.iter()
-                .map(|v| {
-                    let d = *v as f64 - mean;
-                    d * d
-                })
-                .sum::<f64>()
-        })
-        .sum::<f64>()
-        / n;
+    // Per-chunk partial sums collected in order and added sequentially, so
+    // the result does not depend on how rayon splits the work.
+    let ordered_sum = |parts: Vec<f64>| parts.iter().sum::<f64>();
+    let mean = ordered_sum(
+        data.par_chunks(chunk)
+            .map(|c| c.iter().map(|v| *v as f64).sum::<f64>())
+            .collect(),
+    ) / n;
+    let var = ordered_sum(
+        data.par_chunks(chunk)
+            .map(|c| {
+                c.iter()
+                    .map(|v| {
+                        let d = *v as f64 - mean;
+                        d * d
+                    })
+                    .sum::<f64>()
+            })
+            .collect(),
+    ) / n;
     let inv = 1.0 / (var + NORM_EPS).sqrt();
     let (mean, inv) = (mean as f32, inv as f32);
     let mut out = vec![0.0f32; data.len()];
