@@ -18,7 +18,12 @@
 //! `(f_a, f_b)` (128 → 512 ×4 with folded `BatchNorm1d` + ReLU → 64 logits, an
 //! 8×8 offset window, row-major `dy * 8 + dx`). XFeat feeds it the *raw*
 //! (not L2-normalised) dense descriptors (`extractDense` → `refine_matches`),
-//! so [`DenseFeatures::desc`] holds raw descriptors too.
+//! so [`DenseFeatures::desc`] holds raw descriptors too. How the reference
+//! decodes the window (`subpix_softmax2d`, `refine_matches`; decoding itself
+//! belongs to fine matching): `p = softmax(3 · logits)` over the 64 entries,
+//! offset `= Σ p · (dx − 4, dy − 4)` in network pixels, added to the point of
+//! the *first* descriptor's image (`mkpts_0 += offset`), confidence
+//! `max p`, kept when `> 0.25`.
 //!
 //! Threads: the forward pass and the fine head use the current rayon pool
 //! (wrap calls in `ThreadPool::install` to bound them); one `XFeat` may be
@@ -88,7 +93,8 @@ impl DenseFeatures {
         out
     }
 
-    /// The raw descriptor of cell (row `i`, column `j`).
+    /// The raw descriptor of cell (row `i`, column `j`); panics when the cell
+    /// is outside the `h8 × w8` grid, like slice indexing.
     pub fn cell(&self, i: usize, j: usize) -> &[f32] {
         let k = (i * self.w8 + j) * DESC_DIM;
         &self.desc[k..k + DESC_DIM]
