@@ -18,7 +18,7 @@
 //! `(f_a, f_b)` (128 → 512 ×4 with folded `BatchNorm1d` + ReLU → 64 logits, an
 //! 8×8 offset window, row-major `dy * 8 + dx`). XFeat feeds it the *raw*
 //! (not L2-normalised) dense descriptors (`extractDense` → `refine_matches`),
-//! so [`DenseFeatures::desc`] holds raw descriptors too. How the reference
+//! so [`DenseFeatures::desc`] holds raw descriptors too. How the wheel
 //! decodes the window (`subpix_softmax2d`, `refine_matches`; decoding itself
 //! belongs to fine matching): `p = softmax(3 · logits)` over the 64 entries,
 //! offset `= Σ p · (dx − 4, dy − 4)` in network pixels, added to the point of
@@ -31,9 +31,10 @@
 //!
 //! Descriptor layout (the contract with coarse/fine matching): cell (row `i`,
 //! column `j`) of the `h8 × w8` grid is at `desc[(i * w8 + j) * 64 .. + 64]`.
-//! Cell (i, j) corresponds to the network-input pixel block with top-left pixel
-//! (8j, 8i) — XFeat places the coarse keypoint at `(8j, 8i)` (pixel index,
-//! centre-at-integer) before refinement.
+//! Cell (i, j) covers the network-input pixels `8j .. 8j + 7` × `8i .. 8i + 7`.
+//! The wheel places its coarse keypoint at `(8j, 8i)` before refinement; the
+//! point tiepoint holds for a cell, and how the fine window is decoded, are
+//! measured and stated in the fine-matching module (`matcher::fine`).
 
 use std::path::Path;
 use std::time::Instant;
