@@ -5,8 +5,8 @@
 //!   pixel's channels are contiguous: a convolution is `im2col` (rows = output
 //!   pixels, columns = `(ky, kx, c_in)`) times a `K × C_out` weight matrix, and the
 //!   final descriptor map needs no transpose.
-//! - Layers with at most 8 input channels and 4, 8 or 24 outputs (XFeat's
-//!   first four and `skip1`) run as direct convolutions vectorised over output
+//! - Layers with at most 24 input channels and 4, 8 or 24 outputs (XFeat's
+//!   `block1`, `block2` and `skip1`) run as direct convolutions vectorised over output
 //!   channels (AVX2/FMA when the CPU has them, detected at run time).
 //! - Other convolutions run tile by tile over output pixels: each tile's `im2col` block
 //!   (about 512 KiB) stays in cache while the `gemm` crate's single-threaded sgemm
@@ -200,10 +200,15 @@ impl Conv2d {
     }
 }
 
-/// Layers with at most this many input channels (XFeat's first four, `skip1`)
-/// run as a direct convolution: there the `im2col` matrix is narrow (K ≤ 72)
-/// and the output has 4–24 channels, shapes on which an sgemm kernel idles.
-const DIRECT_MAX_C_IN: usize = 8;
+/// Layers with at most this many input channels and 4, 8 or 24 outputs
+/// (XFeat's `block1`, `block2` and `skip1`) run as a direct convolution: the
+/// output is too narrow for an sgemm kernel to run near its rate. Measured
+/// single-threaded (CPU time, 3×3, 30 repetitions): 24→24 at 256×192 ran at
+/// 61–64 GFLOP/s direct against 51–53 through im2col + gemm; 8→8 and 8→24
+/// at 512×384 ran at 45–57 GFLOP/s direct. (Through im2col + gemm, the
+/// first backbone benchmark measured 15 and 36 GFLOP/s for those two layers,
+/// wall time on two threads.)
+const DIRECT_MAX_C_IN: usize = 24;
 
 /// Direct convolution vectorised across the `CO` output channels: per output
 /// pixel, one accumulator row updated by each `(ky, kx, c_in)` tap.
