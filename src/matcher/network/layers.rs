@@ -365,9 +365,8 @@ fn direct_row<const CO: usize>(
     }
 }
 
-/// Single input channel, stride 1: vectorised along the row instead (one
-/// output plane row per channel from zero-padded input rows), then
-/// interleaved into HWC.
+/// Single input channel, stride 1: from zero-padded copies of the k input
+/// rows, so that no tap needs a bounds test.
 #[inline(always)]
 fn direct_row_single_channel<const CO: usize>(
     conv: &Conv2d,
@@ -392,21 +391,50 @@ fn direct_row_single_channel<const CO: usize>(
         let n = input.w.min(padded_w - pad);
         dst[pad..pad + n].copy_from_slice(&src[..n]);
     }
-    let mut plane = vec![0.0f32; ow];
-    for o in 0..CO {
-        plane.fill(bias[o]);
+    // Channel-last accumulation, four pixels at a time (independent chains).
+    let mut x = 0;
+    while x + 4 <= ow {
+        let mut acc = [*bias; 4];
         for ky in 0..k {
+            let r = &rows[ky * padded_w + x..ky * padded_w + x + 3 + k];
             for kx in 0..k {
-                let w = weight[ky * k + kx][o];
-                let src = &rows[ky * padded_w + kx..ky * padded_w + kx + ow];
-                for (p, v) in plane.iter_mut().zip(src) {
-                    *p = v.mul_add(w, *p);
+                let w = &weight[ky * k + kx];
+                let (a0, a1, a2, a3) = (r[kx], r[kx + 1], r[kx + 2], r[kx + 3]);
+                for o in 0..CO {
+                    acc[0][o] = a0.mul_add(w[o], acc[0][o]);
+                    acc[1][o] = a1.mul_add(w[o], acc[1][o]);
+                    acc[2][o] = a2.mul_add(w[o], acc[2][o]);
+                    acc[3][o] = a3.mul_add(w[o], acc[3][o]);
                 }
             }
         }
-        for (x, p) in plane.iter().enumerate() {
-            row[x * CO + o] = if conv.relu { p.max(0.0) } else { *p };
+        for (p, a) in acc.iter_mut().enumerate() {
+            if conv.relu {
+                for v in a.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+            row[(x + p) * CO..(x + p + 1) * CO].copy_from_slice(a);
         }
+        x += 4;
+    }
+    for x in x..ow {
+        let mut acc = *bias;
+        for ky in 0..k {
+            for kx in 0..k {
+                let v = rows[ky * padded_w + x + kx];
+                let w = &weight[ky * k + kx];
+                for o in 0..CO {
+                    acc[o] = v.mul_add(w[o], acc[o]);
+                }
+            }
+        }
+        if conv.relu {
+            for v in acc.iter_mut() {
+                *v = v.max(0.0);
+            }
+        }
+        row[x * CO..(x + 1) * CO].copy_from_slice(&acc);
     }
 }
 
