@@ -102,6 +102,14 @@ fn dense_features_and_fine_head_match_pytorch() {
         &read_f32("keypoints.f32", cells * 65),
     );
 
+    // Skipping the keypoint head changes nothing else.
+    let g = net
+        .dense_features_without_keypoints(&gray)
+        .expect("forward");
+    assert_eq!(g.desc, f.desc);
+    assert_eq!(g.heatmap, f.heatmap);
+    assert!(g.keypoint_logits.is_empty());
+
     let n = 16;
     let fa = read_f32("fine_a.f32", n * DESC_DIM);
     let fb = read_f32("fine_b.f32", n * DESC_DIM);
@@ -193,4 +201,25 @@ fn state_dict_reader_honours_strides_offsets_and_dtypes() {
     assert_eq!(s.data, vec![0.5]);
     // int64 tensors are not materialised as floats.
     assert!(!sd.tensors.contains_key("steps"));
+}
+
+/// Features are cached and reused across runs: the output must not depend on
+/// the thread count.
+#[test]
+fn features_do_not_depend_on_the_thread_count() {
+    let Some(path) = weights() else { return };
+    let net = XFeat::load(&path).expect("load weights");
+    let img = image::open(Path::new(FIXTURES).join("fixture.png")).expect("fixture.png");
+    let gray = GrayImage32::from_dynamic(&img);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        pool.install(|| net.dense_features(&gray).expect("forward"))
+    };
+    let (one, three) = (run(1), run(3));
+    assert_eq!(one.desc, three.desc);
+    assert_eq!(one.heatmap, three.heatmap);
+    assert_eq!(one.keypoint_logits, three.keypoint_logits);
 }

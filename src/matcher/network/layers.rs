@@ -5,13 +5,16 @@
 //!   pixel's channels are contiguous: a convolution is `im2col` (rows = output
 //!   pixels, columns = `(ky, kx, c_in)`) times a `K × C_out` weight matrix, and the
 //!   final descriptor map needs no transpose.
-//! - Layers with at most 8 input channels and 4, 8 or 24 outputs (XFeat's
-//!   first four and `skip1`) run as direct convolutions vectorised over output
+//! - Layers with at most 24 input channels and 4, 8 or 24 outputs (XFeat's
+//!   `block1`, `block2` and `skip1`) run as direct convolutions vectorised over output
 //!   channels (AVX2/FMA when the CPU has them, detected at run time).
 //! - Other convolutions run tile by tile over output pixels: each tile's `im2col` block
 //!   (about 512 KiB) stays in cache while the `gemm` crate's single-threaded sgemm
 //!   consumes it; rayon spreads tiles over the threads. Bias (from folded batch
 //!   norm) is written first and accumulated into; ReLU is applied in cache.
+//! - Deterministic: tiles are fixed by layer shape, not by the thread count,
+//!   and reductions add partial sums in a fixed order, so features are
+//!   bit-identical for any rayon pool size.
 //! - Eval-mode batch norm `(x − mean) / sqrt(var + eps)` (XFeat's BN has no affine
 //!   parameters) is folded into the preceding convolution or linear layer at load.
 //! - Bilinear resampling follows PyTorch's `F.interpolate(..., mode='bilinear',
@@ -197,10 +200,15 @@ impl Conv2d {
     }
 }
 
-/// Layers with at most this many input channels (XFeat's first four, `skip1`)
-/// run as a direct convolution: there the `im2col` matrix is narrow (K ≤ 72)
-/// and the output has 4–24 channels, shapes on which an sgemm kernel idles.
-const DIRECT_MAX_C_IN: usize = 8;
+/// Layers with at most this many input channels and 4, 8 or 24 outputs
+/// (XFeat's `block1`, `block2` and `skip1`) run as a direct convolution: the
+/// output is too narrow for an sgemm kernel to run near its rate. Measured
+/// single-threaded (CPU time, 3×3, 30 repetitions): 24→24 at 256×192 ran at
+/// 61–64 GFLOP/s direct against 51–53 through im2col + gemm; 8→8 and 8→24
+/// at 512×384 ran at 45–57 GFLOP/s direct. (Through im2col + gemm, the
+/// first backbone benchmark measured 15 and 36 GFLOP/s for those two layers,
+/// wall time on two threads.)
+const DIRECT_MAX_C_IN: usize = 24;
 
 /// Direct convolution vectorised across the `CO` output channels: per output
 /// pixel, one accumulator row updated by each `(ky, kx, c_in)` tap.
@@ -357,9 +365,8 @@ fn direct_row<const CO: usize>(
     }
 }
 
-/// Single input channel, stride 1: vectorised along the row instead (one
-/// output plane row per channel from zero-padded input rows), then
-/// interleaved into HWC.
+/// Single input channel, stride 1: from zero-padded copies of the k input
+/// rows, so that no tap needs a bounds test.
 #[inline(always)]
 fn direct_row_single_channel<const CO: usize>(
     conv: &Conv2d,
@@ -384,21 +391,50 @@ fn direct_row_single_channel<const CO: usize>(
         let n = input.w.min(padded_w - pad);
         dst[pad..pad + n].copy_from_slice(&src[..n]);
     }
-    let mut plane = vec![0.0f32; ow];
-    for o in 0..CO {
-        plane.fill(bias[o]);
+    // Channel-last accumulation, four pixels at a time (independent chains).
+    let mut x = 0;
+    while x + 4 <= ow {
+        let mut acc = [*bias; 4];
         for ky in 0..k {
+            let r = &rows[ky * padded_w + x..ky * padded_w + x + 3 + k];
             for kx in 0..k {
-                let w = weight[ky * k + kx][o];
-                let src = &rows[ky * padded_w + kx..ky * padded_w + kx + ow];
-                for (p, v) in plane.iter_mut().zip(src) {
-                    *p = v.mul_add(w, *p);
+                let w = &weight[ky * k + kx];
+                let (a0, a1, a2, a3) = (r[kx], r[kx + 1], r[kx + 2], r[kx + 3]);
+                for o in 0..CO {
+                    acc[0][o] = a0.mul_add(w[o], acc[0][o]);
+                    acc[1][o] = a1.mul_add(w[o], acc[1][o]);
+                    acc[2][o] = a2.mul_add(w[o], acc[2][o]);
+                    acc[3][o] = a3.mul_add(w[o], acc[3][o]);
                 }
             }
         }
-        for (x, p) in plane.iter().enumerate() {
-            row[x * CO + o] = if conv.relu { p.max(0.0) } else { *p };
+        for (p, a) in acc.iter_mut().enumerate() {
+            if conv.relu {
+                for v in a.iter_mut() {
+                    *v = v.max(0.0);
+                }
+            }
+            row[(x + p) * CO..(x + p + 1) * CO].copy_from_slice(a);
         }
+        x += 4;
+    }
+    for x in x..ow {
+        let mut acc = *bias;
+        for ky in 0..k {
+            for kx in 0..k {
+                let v = rows[ky * padded_w + x + kx];
+                let w = &weight[ky * k + kx];
+                for o in 0..CO {
+                    acc[o] = v.mul_add(w[o], acc[o]);
+                }
+            }
+        }
+        if conv.relu {
+            for v in acc.iter_mut() {
+                *v = v.max(0.0);
+            }
+        }
+        row[x * CO..(x + 1) * CO].copy_from_slice(&acc);
     }
 }
 
@@ -563,23 +599,26 @@ pub fn sgemm_parallel(
 pub fn instance_norm(data: &[f32]) -> Vec<f32> {
     let n = data.len().max(1) as f64;
     let chunk = 1 << 16;
-    let mean = data
-        .par_chunks(chunk)
-        .map(|c| c.iter().map(|v| *v as f64).sum::<f64>())
-        .sum::<f64>()
-        / n;
-    let var = data
-        .par_chunks(chunk)
-        .map(|c| {
-            c.iter()
-                .map(|v| {
-                    let d = *v as f64 - mean;
-                    d * d
-                })
-                .sum::<f64>()
-        })
-        .sum::<f64>()
-        / n;
+    // Per-chunk partial sums collected in order and added sequentially, so
+    // the result does not depend on how rayon splits the work.
+    let ordered_sum = |parts: Vec<f64>| parts.iter().sum::<f64>();
+    let mean = ordered_sum(
+        data.par_chunks(chunk)
+            .map(|c| c.iter().map(|v| *v as f64).sum::<f64>())
+            .collect(),
+    ) / n;
+    let var = ordered_sum(
+        data.par_chunks(chunk)
+            .map(|c| {
+                c.iter()
+                    .map(|v| {
+                        let d = *v as f64 - mean;
+                        d * d
+                    })
+                    .sum::<f64>()
+            })
+            .collect(),
+    ) / n;
     let inv = 1.0 / (var + NORM_EPS).sqrt();
     let (mean, inv) = (mean as f32, inv as f32);
     let mut out = vec![0.0f32; data.len()];

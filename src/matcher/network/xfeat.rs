@@ -18,7 +18,12 @@
 //! `(f_a, f_b)` (128 → 512 ×4 with folded `BatchNorm1d` + ReLU → 64 logits, an
 //! 8×8 offset window, row-major `dy * 8 + dx`). XFeat feeds it the *raw*
 //! (not L2-normalised) dense descriptors (`extractDense` → `refine_matches`),
-//! so [`DenseFeatures::desc`] holds raw descriptors too.
+//! so [`DenseFeatures::desc`] holds raw descriptors too. How the wheel
+//! decodes the window (`subpix_softmax2d`, `refine_matches`; decoding itself
+//! belongs to fine matching): `p = softmax(3 · logits)` over the 64 entries,
+//! offset `= Σ p · (dx − 4, dy − 4)` in network pixels, added to the point of
+//! the *first* descriptor's image (`mkpts_0 += offset`), confidence
+//! `max p`, kept when `> 0.25`.
 //!
 //! Threads: the forward pass and the fine head use the current rayon pool
 //! (wrap calls in `ThreadPool::install` to bound them); one `XFeat` may be
@@ -26,9 +31,10 @@
 //!
 //! Descriptor layout (the contract with coarse/fine matching): cell (row `i`,
 //! column `j`) of the `h8 × w8` grid is at `desc[(i * w8 + j) * 64 .. + 64]`.
-//! Cell (i, j) corresponds to the network-input pixel block with top-left pixel
-//! (8j, 8i) — XFeat places the coarse keypoint at `(8j, 8i)` (pixel index,
-//! centre-at-integer) before refinement.
+//! Cell (i, j) covers the network-input pixels `8j .. 8j + 7` × `8i .. 8i + 7`.
+//! The wheel places its coarse keypoint at `(8j, 8i)` before refinement; the
+//! point tiepoint holds for a cell, and how the fine window is decoded, are
+//! measured and stated in the fine-matching module (`matcher::fine`).
 
 use std::path::Path;
 use std::time::Instant;
@@ -70,7 +76,8 @@ pub struct DenseFeatures {
     /// Reliability heatmap (sigmoid), `h8 * w8`.
     pub heatmap: Vec<f32>,
     /// Keypoint logits, `h8 * w8 * 65` (64 positions `dy * 8 + dx` in the cell
-    /// plus XFeat's "no keypoint" bin).
+    /// plus XFeat's "no keypoint" bin); empty from
+    /// [`XFeat::dense_features_without_keypoints`].
     pub keypoint_logits: Vec<f32>,
 }
 
@@ -87,7 +94,8 @@ impl DenseFeatures {
         out
     }
 
-    /// The raw descriptor of cell (row `i`, column `j`).
+    /// The raw descriptor of cell (row `i`, column `j`); panics when the cell
+    /// is outside the `h8 × w8` grid, like slice indexing.
     pub fn cell(&self, i: usize, j: usize) -> &[f32] {
         let k = (i * self.w8 + j) * DESC_DIM;
         &self.desc[k..k + DESC_DIM]
@@ -256,7 +264,17 @@ impl XFeat {
     /// Dense descriptors, heatmap and keypoint logits of a network-sized
     /// gray image (sides multiples of 32, see `preprocess::prepare`).
     pub fn dense_features(&self, gray: &GrayImage32) -> Result<DenseFeatures, NetworkError> {
-        self.forward(gray, None)
+        self.forward(gray, true, None)
+    }
+
+    /// As [`XFeat::dense_features`] without the keypoint head (detector-free
+    /// matching does not use it; about 6 % of the FLOPs):
+    /// `keypoint_logits` is left empty.
+    pub fn dense_features_without_keypoints(
+        &self,
+        gray: &GrayImage32,
+    ) -> Result<DenseFeatures, NetworkError> {
+        self.forward(gray, false, None)
     }
 
     /// As [`XFeat::dense_features`], recording each layer's time and FLOPs.
@@ -265,7 +283,7 @@ impl XFeat {
         gray: &GrayImage32,
     ) -> Result<(DenseFeatures, Vec<LayerTiming>), NetworkError> {
         let mut prof = Vec::new();
-        let f = self.forward(gray, Some(&mut prof))?;
+        let f = self.forward(gray, true, Some(&mut prof))?;
         Ok((f, prof))
     }
 
@@ -300,6 +318,7 @@ impl XFeat {
     fn forward(
         &self,
         gray: &GrayImage32,
+        with_keypoints: bool,
         prof: Option<&mut Vec<LayerTiming>>,
     ) -> Result<DenseFeatures, NetworkError> {
         let (width, height) = (gray.width, gray.height);
@@ -347,24 +366,29 @@ impl XFeat {
             "heatmap_head",
             self.heatmap_head.iter().map(|l| l.flops(h8, w8)).sum(),
         );
-        let mut kp = self.keypoint_head[0].forward(&x);
-        for l in &self.keypoint_head[1..] {
-            kp = l.forward(&kp);
-        }
-        prof.stamp(
-            "keypoint_head",
-            self.keypoint_head[0].flops(h, w)
-                + self.keypoint_head[1..]
-                    .iter()
-                    .map(|l| l.flops(h8, w8))
-                    .sum::<f64>(),
-        );
+        let keypoint_logits = if with_keypoints {
+            let mut kp = self.keypoint_head[0].forward(&x);
+            for l in &self.keypoint_head[1..] {
+                kp = l.forward(&kp);
+            }
+            prof.stamp(
+                "keypoint_head",
+                self.keypoint_head[0].flops(h, w)
+                    + self.keypoint_head[1..]
+                        .iter()
+                        .map(|l| l.flops(h8, w8))
+                        .sum::<f64>(),
+            );
+            kp.data
+        } else {
+            Vec::new()
+        };
         Ok(DenseFeatures {
             h8,
             w8,
             desc: feats.data,
             heatmap,
-            keypoint_logits: kp.data,
+            keypoint_logits,
         })
     }
 
