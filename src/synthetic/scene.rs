@@ -40,6 +40,11 @@ pub enum SyntheticError {
     /// An image id that is not in the scene.
     #[error("image id {image_id} is not in the synthetic scene")]
     UnknownImage { image_id: u32 },
+    /// An image whose camera is missing from the scene's reconstruction.
+    #[error(
+        "image {image_id} of the synthetic scene refers to camera {camera_id}, which it lacks"
+    )]
+    MissingCamera { image_id: u32, camera_id: u32 },
 }
 
 /// A camera of the scene: a COLMAP model with its size and parameters.
@@ -896,8 +901,9 @@ impl Scene {
                     }
                     .calibration()
                 })
-                .ok_or(SyntheticError::UnknownImage {
+                .ok_or(SyntheticError::MissingCamera {
                     image_id: img.image_id,
+                    camera_id: img.camera_id,
                 })
         };
         let (k1, k2) = (calibration(image1)?, calibration(image2)?);
