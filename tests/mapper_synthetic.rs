@@ -170,7 +170,7 @@ fn compare_to_truth(estimated: &Reconstruction, truth: &Reconstruction) -> (f64,
 }
 
 struct MapperRun {
-    _dir: tempfile::TempDir,
+    dir: tempfile::TempDir,
     analyzer: String,
     model: Reconstruction,
     truth: Reconstruction,
@@ -211,7 +211,7 @@ fn synth_and_map(colmap: &Path, synth_args: &[&str]) -> MapperRun {
     let model = read_model(&model_dir).expect("reading the mapper's model with tiepoint");
     let truth = read_model(&scene.join("gt")).expect("reading the ground truth");
     MapperRun {
-        _dir: dir,
+        dir,
         analyzer,
         model,
         truth,
@@ -245,6 +245,27 @@ fn mapper_registers_every_image_of_the_exact_synthetic_scene() {
         points > run.truth.points3d.len() * 9 / 10,
         "{points} of {} points",
         run.truth.points3d.len()
+    );
+    // tiepoint reads COLMAP's binary model as COLMAP itself converts it to text.
+    let txt = run.dir.path().join("sparse_txt");
+    std::fs::create_dir(&txt).expect("txt folder");
+    let bin = run.dir.path().join("sparse").join("0");
+    colmap_run(
+        &colmap,
+        &[
+            "model_converter",
+            "--input_path",
+            s(&bin),
+            "--output_path",
+            s(&txt),
+            "--output_type",
+            "TXT",
+        ],
+    );
+    let from_txt = read_model(&txt).expect("reading COLMAP's text model");
+    assert_eq!(
+        from_txt, run.model,
+        "COLMAP's BIN and its own TXT conversion read differently"
     );
     let (max_rot_deg, max_rel_dist) = compare_to_truth(&run.model, &run.truth);
     assert!(
