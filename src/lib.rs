@@ -6,6 +6,7 @@
 //! - [`geometry`]: rigid transforms, two-view estimators, triangulation, alignment.
 //! - [`synthetic`]: seeded scenes with exact ground truth for tests and benchmarks.
 //! - [`eval`]: the paper's metrics against ground truth.
+//! - [`tracks`]: per-pair matches to COLMAP keypoints and tracks (track connection).
 //! - [`matcher`]: XFeat in Rust, detector-free matching.
 //! - [`cli`]: one file per subcommand.
 pub mod cli;
@@ -14,4 +15,5 @@ pub mod eval;
 pub mod geometry;
 pub mod matcher;
 pub mod synthetic;
+pub mod tracks;
 pub mod util;
