@@ -112,7 +112,7 @@ fn jittered_matches(scene: &Scene, sigma: f64, seed: u64) -> Vec<PairMatches> {
             [c.width as u32, c.height as u32]
         };
         let (s1, s2) = (size(id1), size(id2));
-        let mut jitter = |xy: [f64; 2], size: [u32; 2]| -> [f32; 2] {
+        let jitter = |rng: &mut Rng, xy: [f64; 2], size: [u32; 2]| -> [f32; 2] {
             [
                 (xy[0] + sigma * rng.normal()).clamp(0.0, f64::from(size[0])) as f32,
                 (xy[1] + sigma * rng.normal()).clamp(0.0, f64::from(size[1])) as f32,
@@ -128,8 +128,10 @@ fn jittered_matches(scene: &Scene, sigma: f64, seed: u64) -> Vec<PairMatches> {
             confidence: Vec::with_capacity(corr.len()),
         };
         for m in corr {
-            p.points1.push(jitter(im1.points2d[m[0] as usize].xy, s1));
-            p.points2.push(jitter(im2.points2d[m[1] as usize].xy, s2));
+            p.points1
+                .push(jitter(&mut rng, im1.points2d[m[0] as usize].xy, s1));
+            p.points2
+                .push(jitter(&mut rng, im2.points2d[m[1] as usize].xy, s2));
             p.confidence.push(rng.range(0.3, 1.0) as f32);
         }
         pairs.push(p);
@@ -173,14 +175,15 @@ struct Mapped {
     points: usize,
 }
 
+/// Runs the mapper; `None` when it found no model at all (it then exits with an
+/// error, "failed to create sparse model").
 fn map(colmap: &Path, db: &Path, work: &Path, name: &str) -> Mapped {
     let images = work.join("images");
     std::fs::create_dir_all(&images).expect("images folder");
     let sparse = work.join(format!("sparse-{name}"));
     std::fs::create_dir_all(&sparse).expect("sparse folder");
-    colmap_run(
-        colmap,
-        &[
+    let out = Command::new(colmap)
+        .args([
             "mapper",
             "--database_path",
             s(db),
@@ -188,8 +191,19 @@ fn map(colmap: &Path, db: &Path, work: &Path, name: &str) -> Mapped {
             s(&images),
             "--output_path",
             s(&sparse),
-        ],
-    );
+        ])
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .output()
+        .expect("spawning colmap");
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() {
+        assert!(
+            text.contains("failed to create sparse model"),
+            "colmap mapper failed for another reason ({}):\n{text}",
+            out.status
+        );
+    }
     let models = (0..)
         .take_while(|i| sparse.join(i.to_string()).is_dir())
         .count();
