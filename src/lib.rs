@@ -13,5 +13,6 @@ pub mod colmap;
 pub mod eval;
 pub mod geometry;
 pub mod matcher;
+pub mod refine;
 pub mod synthetic;
 pub mod util;

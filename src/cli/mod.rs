@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 pub mod eval;
 pub mod model_convert;
 pub mod model_stats;
+pub mod refine;
 pub mod synth;
 
 /// What a subcommand that did not fail reports.
@@ -29,6 +30,7 @@ Examples:
   tiepoint eval model --input_path sparse/0 --gt_path gt_dense_cameras
   tiepoint eval cloud --input_path sparse/0 --reference_path reference.ply --gt_path gt_dense_cameras
   tiepoint synth --output_path /tmp/scene --seed 0
+  tiepoint refine --database_path db.db --image_path images --input_path sparse/0 --output_path refined
 ";
 
 #[derive(Debug, Parser)]
@@ -52,6 +54,9 @@ pub enum Command {
     ModelConvert(model_convert::ModelConvertArgs),
     #[command(name = "model_stats")]
     ModelStats(model_stats::ModelStatsArgs),
+    /// Bundle adjustment, observation filtering and track repair in rounds (1.5, 1.0 px).
+    #[command(name = "refine")]
+    Refine(refine::RefineArgs),
     #[command(name = "synth")]
     Synth(synth::SynthArgs),
 }
@@ -62,6 +67,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Eval(args) => eval::run(args),
         Command::ModelConvert(args) => model_convert::run(args),
         Command::ModelStats(args) => model_stats::run(args),
+        Command::Refine(args) => refine::run(args),
         Command::Synth(args) => synth::run(args),
     }
 }

@@ -1,0 +1,310 @@
+//! `tiepoint refine`: rounds of bundle adjustment, observation filtering and track
+//! repair on a COLMAP sparse model ([`crate::refine`]), written as a new model.
+//!
+//! Before any work the inputs are checked against each other: every image of the
+//! model must exist in the database under the same name, with as many keypoints as
+//! the model has 2D points for it and the model's observed 2D points at the
+//! database's keypoint positions (0.01 px, the keypoints being float32), and must be
+//! a file in `--image_path`. A model of another dataset fails these checks. Any
+//! failure is an error (exit 2) and nothing is written. The input model is never
+//! modified; the output folder must differ from it.
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use rusqlite::OpenFlags;
+
+use super::Outcome;
+use crate::colmap::database::{Database, OpenOptions};
+use crate::colmap::model::{read_model, write_model, ModelFormat};
+use crate::colmap::Reconstruction;
+use crate::refine::ba::LossFunction;
+use crate::refine::{refine, RefineOptions, RefineReport};
+use crate::util::fs::{write_file_atomically, FsError};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OutputType {
+    /// cameras.bin, images.bin, points3D.bin (COLMAP 3.8 binary).
+    #[value(name = "BIN", alias = "bin")]
+    Bin,
+    /// cameras.txt, images.txt, points3D.txt (COLMAP text).
+    #[value(name = "TXT", alias = "txt")]
+    Txt,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LossArg {
+    /// Plain least squares.
+    Trivial,
+    /// Huber, quadratic up to --loss_scale pixels.
+    Huber,
+    /// Cauchy with scale --loss_scale pixels.
+    Cauchy,
+}
+
+/// Refine a COLMAP sparse model: bundle adjustment, drop observations above each
+/// round's threshold, re-triangulate and merge tracks, bundle adjustment again.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Rounds (default 1.5 px then 1.0 px): bundle adjustment; drop observations whose
+reprojection error exceeds the round's threshold and points left with fewer than two;
+re-triangulate points that lost observations; merge 3D points whose observations
+reproject within the threshold into each other's images; bundle adjustment again.
+The model's images must be in the database (by name, with the same keypoints) and in
+--image_path. Statistics per round (3D points, observations, mean reprojection error)
+are printed and, with --stats_path, written as JSON.
+Exit codes: 0 done; 2 failed (nothing written).")]
+pub struct RefineArgs {
+    /// COLMAP database the model was reconstructed from (read only).
+    #[arg(long = "database_path", visible_alias = "database-path")]
+    pub database_path: PathBuf,
+    /// Folder of the images (names as in the database).
+    #[arg(long = "image_path", visible_alias = "image-path")]
+    pub image_path: PathBuf,
+    /// Folder of the input model (.bin or .txt); never modified.
+    #[arg(long = "input_path", visible_alias = "input-path")]
+    pub input_path: PathBuf,
+    /// Folder to write the refined model to (not the input folder).
+    #[arg(long = "output_path", visible_alias = "output-path")]
+    pub output_path: PathBuf,
+    /// Reprojection threshold of each round, pixels, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "1.5,1.0")]
+    pub thresholds: Vec<f64>,
+    /// Also refine focal length(s) and distortion of every camera.
+    #[arg(long = "refine_intrinsics", visible_alias = "refine-intrinsics")]
+    pub refine_intrinsics: bool,
+    /// With --refine_intrinsics, also the principal point.
+    #[arg(
+        long = "refine_principal_point",
+        visible_alias = "refine-principal-point"
+    )]
+    pub refine_principal_point: bool,
+    /// Robust loss of the bundle adjustment.
+    #[arg(long, value_enum, default_value = "cauchy")]
+    pub loss: LossArg,
+    /// Scale of the robust loss, pixels.
+    #[arg(
+        long = "loss_scale",
+        visible_alias = "loss-scale",
+        default_value_t = 1.0
+    )]
+    pub loss_scale: f64,
+    /// Iterations per bundle adjustment.
+    #[arg(
+        long = "max_iterations",
+        visible_alias = "max-iterations",
+        default_value_t = 100
+    )]
+    pub max_iterations: usize,
+    /// Output model format.
+    #[arg(
+        long = "output_type",
+        visible_alias = "output-type",
+        value_enum,
+        ignore_case = true,
+        default_value = "BIN"
+    )]
+    pub output_type: OutputType,
+    /// Write the per-round statistics as JSON to this file.
+    #[arg(long = "stats_path", visible_alias = "stats-path")]
+    pub stats_path: Option<PathBuf>,
+    /// Replace an existing output folder (only if it holds nothing but model files)
+    /// and statistics file.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+fn open_read_only(path: &Path) -> anyhow::Result<Database> {
+    if !path.is_file() {
+        bail!("database {} does not exist", path.display());
+    }
+    let conn = rusqlite::Connection::open_with_flags(
+        path,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .with_context(|| format!("opening database {} read-only", path.display()))?;
+    Database::from_connection(conn, path, &OpenOptions::default())
+        .with_context(|| format!("reading database {}", path.display()))
+}
+
+fn list(names: &[String]) -> String {
+    const SHOWN: usize = 5;
+    let mut s = names
+        .iter()
+        .take(SHOWN)
+        .cloned()
+        .collect::<Vec<_>>()
+        .join(", ");
+    if names.len() > SHOWN {
+        s.push_str(&format!(" and {} more", names.len() - SHOWN));
+    }
+    s
+}
+
+/// Checks the model against the database and the image folder (module docs).
+pub fn check_inputs(rec: &Reconstruction, db: &Database, image_path: &Path) -> anyhow::Result<()> {
+    if !image_path.is_dir() {
+        bail!("image folder {} does not exist", image_path.display());
+    }
+    let mut not_in_db = Vec::new();
+    let mut other_keypoints = Vec::new();
+    let mut not_in_folder = Vec::new();
+    for image in rec.images.values() {
+        if !image_path.join(&image.name).is_file() {
+            not_in_folder.push(image.name.clone());
+        }
+        let Some(record) = db
+            .image_by_name(&image.name)
+            .with_context(|| format!("reading image '{}' from the database", image.name))?
+        else {
+            not_in_db.push(image.name.clone());
+            continue;
+        };
+        let keypoints = db
+            .keypoints(record.image_id)
+            .with_context(|| format!("reading the keypoints of image '{}'", image.name))?;
+        let rows = keypoints.as_ref().map_or(0, |k| k.rows());
+        if rows != image.points2d.len() {
+            other_keypoints.push(format!(
+                "{} ({} 2D points in the model, {rows} keypoints in the database)",
+                image.name,
+                image.points2d.len()
+            ));
+            continue;
+        }
+        let Some(keypoints) = keypoints else { continue };
+        let moved = image.points2d.iter().enumerate().find(|(i, p)| {
+            p.point3d_id.is_some()
+                && keypoints.xy(*i).is_none_or(|xy| {
+                    (xy[0] as f64 - p.xy[0]).abs() > 0.01 || (xy[1] as f64 - p.xy[1]).abs() > 0.01
+                })
+        });
+        if let Some((i, p)) = moved {
+            other_keypoints.push(format!(
+                "{} (2D point {i} at ({:.3}, {:.3}) is not the database's keypoint)",
+                image.name, p.xy[0], p.xy[1]
+            ));
+        }
+    }
+    if !not_in_db.is_empty() {
+        bail!(
+            "{} of the model's {} images are not in the database {}: {} (is the model of another dataset?)",
+            not_in_db.len(),
+            rec.images.len(),
+            db.path().display(),
+            list(&not_in_db)
+        );
+    }
+    if !other_keypoints.is_empty() {
+        bail!(
+            "{} images of the model do not match the keypoints of the database {}: {} (is the model of another dataset?)",
+            other_keypoints.len(),
+            db.path().display(),
+            list(&other_keypoints)
+        );
+    }
+    if !not_in_folder.is_empty() {
+        bail!(
+            "{} of the model's {} images are not in the image folder {}: {}",
+            not_in_folder.len(),
+            rec.images.len(),
+            image_path.display(),
+            list(&not_in_folder)
+        );
+    }
+    Ok(())
+}
+
+fn same_folder(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
+pub fn run(args: RefineArgs) -> anyhow::Result<Outcome> {
+    if same_folder(&args.input_path, &args.output_path) {
+        bail!(
+            "--output_path {} is the input model's folder: the input is never modified, choose a new folder",
+            args.output_path.display()
+        );
+    }
+    let output_taken = std::fs::read_dir(&args.output_path)
+        .map(|mut d| d.next().is_some())
+        .unwrap_or(args.output_path.exists());
+    if output_taken && !args.overwrite {
+        bail!(
+            "{} exists and is not empty (pass --overwrite to replace a model there)",
+            args.output_path.display()
+        );
+    }
+    if let Some(stats) = &args.stats_path {
+        if stats.exists() && !args.overwrite {
+            bail!(
+                "{} exists (pass --overwrite to replace it)",
+                stats.display()
+            );
+        }
+    }
+    let mut rec = read_model(&args.input_path)
+        .with_context(|| format!("reading the model in {}", args.input_path.display()))?;
+    let db = open_read_only(&args.database_path)?;
+    check_inputs(&rec, &db, &args.image_path)?;
+    drop(db);
+
+    let mut options = RefineOptions {
+        thresholds_px: args.thresholds.clone(),
+        ..RefineOptions::default()
+    };
+    options.ba.refine_intrinsics = args.refine_intrinsics;
+    options.ba.refine_principal_point = args.refine_principal_point;
+    options.ba.max_iterations = args.max_iterations;
+    options.ba.loss = match args.loss {
+        LossArg::Trivial => LossFunction::Trivial,
+        LossArg::Huber => LossFunction::Huber {
+            scale: args.loss_scale,
+        },
+        LossArg::Cauchy => LossFunction::Cauchy {
+            scale: args.loss_scale,
+        },
+    };
+    let mut progress = |line: &str| eprintln!("refine: {line}");
+    let report = refine(&mut rec, &options, None, &mut progress).context("refining the model")?;
+    print!("{}", report.to_table());
+
+    let format = match args.output_type {
+        OutputType::Bin => ModelFormat::Binary,
+        OutputType::Txt => ModelFormat::Text,
+    };
+    write_model(&rec, &args.output_path, format, args.overwrite).with_context(|| {
+        format!(
+            "writing the refined model to {}",
+            args.output_path.display()
+        )
+    })?;
+    if let Some(stats) = &args.stats_path {
+        write_stats(stats, &report, args.overwrite)
+            .with_context(|| format!("writing statistics to {}", stats.display()))?;
+    }
+    eprintln!("refine: wrote {}", args.output_path.display());
+    Ok(Outcome::Done)
+}
+
+#[derive(Debug, thiserror::Error)]
+enum StatsWriteError {
+    #[error(transparent)]
+    Fs(#[from] FsError),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+}
+
+fn write_stats(path: &Path, report: &RefineReport, overwrite: bool) -> anyhow::Result<()> {
+    write_file_atomically::<StatsWriteError, _>(path, overwrite, |w| {
+        serde_json::to_writer_pretty(&mut *w, report)?;
+        w.write_all(b"\n")?;
+        Ok(())
+    })?;
+    Ok(())
+}

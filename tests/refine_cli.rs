@@ -1,0 +1,228 @@
+//! `tiepoint refine` end to end on synthetic scenes written as a COLMAP database plus a
+//! perturbed model with gross outliers, and its refusals of bad input (exit 2, no
+//! output folder).
+mod ba_support;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use ba_support::{add_outliers, perturb};
+use tiepoint::colmap::database::Database;
+use tiepoint::colmap::model::{read_model, write_model, ModelFormat};
+use tiepoint::refine::filter::observation_error;
+use tiepoint::synthetic::database::{write_scene_database, SceneDatabaseOptions};
+use tiepoint::synthetic::{Scene, SceneOptions};
+
+/// A scene whose keypoints carry 0.3 px noise and 3 % gross outliers (20–60 px), as
+/// a matcher's would: the database and the model share them.
+fn small_scene(seed: u64, num_ground_images: usize) -> Scene {
+    let mut scene = Scene::generate(&SceneOptions {
+        seed,
+        pixel_noise_std: 0.3,
+        points_per_building: 200,
+        num_ground_points: 400,
+        num_ground_images,
+        ..SceneOptions::default()
+    })
+    .unwrap();
+    add_outliers(&mut scene.reconstruction, 0.03, seed);
+    scene
+}
+
+/// Writes `db_scene`'s database, an image folder with a file per image, and
+/// `model_scene`'s ground truth with perturbed poses and points as the input model.
+fn inputs(dir: &Path, db_scene: &Scene, model_scene: &Scene) -> (PathBuf, PathBuf, PathBuf) {
+    let db_path = dir.join("database.db");
+    let mut db = Database::create(&db_path).unwrap();
+    write_scene_database(db_scene, &mut db, &SceneDatabaseOptions::default()).unwrap();
+    drop(db);
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for image in db_scene.reconstruction.images.values() {
+        std::fs::write(images.join(&image.name), b"").unwrap();
+    }
+    let mut model = model_scene.reconstruction.clone();
+    perturb(&mut model, 3, 0.2, 0.1, 0.05);
+    let sparse = dir.join("sparse");
+    write_model(&model, &sparse, ModelFormat::Binary, false).unwrap();
+    (db_path, images, sparse)
+}
+
+fn refine_cmd(db: &Path, images: &Path, input: &Path, output: &Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_tiepoint"));
+    cmd.arg("refine")
+        .arg("--database_path")
+        .arg(db)
+        .arg("--image_path")
+        .arg(images)
+        .arg("--input_path")
+        .arg(input)
+        .arg("--output_path")
+        .arg(output);
+    cmd
+}
+
+fn folder_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn refine_writes_a_model_within_the_last_threshold_and_round_statistics() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = small_scene(21, 8);
+    let (db, images, sparse) = inputs(tmp.path(), &scene, &scene);
+    let input_before = folder_bytes(&sparse);
+    let input = read_model(&sparse).unwrap();
+    let output = tmp.path().join("refined");
+    let stats = tmp.path().join("stats.json");
+    let out = refine_cmd(&db, &images, &sparse, &output)
+        .arg("--stats_path")
+        .arg(&stats)
+        .arg("--output_type")
+        .arg("TXT")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    println!("{stdout}");
+    assert!(stdout.contains("round 2"), "{stdout}");
+    assert_eq!(folder_bytes(&sparse), input_before, "the input changed");
+    assert!(output.join("points3D.txt").is_file());
+
+    let refined = read_model(&output).unwrap();
+    assert_eq!(
+        refined.images.len(),
+        input.images.len(),
+        "every image stays registered"
+    );
+    assert!(refined.points3d.len() * 2 >= input.points3d.len());
+    let mut worst = 0.0f64;
+    for point in refined.points3d.values() {
+        assert!(point.track.len() >= 2);
+        let xyz = nalgebra::Vector3::from(point.xyz);
+        for el in &point.track {
+            let e = observation_error(&refined, el.image_id, el.point2d_idx, &xyz)
+                .unwrap()
+                .expect("in front of the camera");
+            worst = worst.max(e);
+            let p2d = &refined.images[&el.image_id].points2d[el.point2d_idx as usize];
+            assert_eq!(p2d.point3d_id, Some(point.point3d_id));
+        }
+    }
+    assert!(worst <= 1.0 + 1e-9, "an observation at {worst} px survived");
+
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    let rounds = json["rounds"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2);
+    assert_eq!(rounds[0]["threshold_px"], 1.5);
+    assert_eq!(rounds[1]["threshold_px"], 1.0);
+    let last = &rounds[1]["after"];
+    assert_eq!(
+        last["num_points3d"].as_u64().unwrap() as usize,
+        refined.points3d.len()
+    );
+    let input_error = json["input"]["mean_reprojection_error_px"]
+        .as_f64()
+        .unwrap();
+    let final_error = last["mean_reprojection_error_px"].as_f64().unwrap();
+    // Noise 0.3 px per coordinate: the mean 2D error of inliers is about 0.3 * sqrt(pi/2).
+    assert!(
+        final_error < 0.5 && final_error < input_error,
+        "{input_error} -> {final_error}"
+    );
+
+    // A second run into the same folder needs --overwrite.
+    let again = refine_cmd(&db, &images, &sparse, &output).output().unwrap();
+    assert_eq!(again.status.code(), Some(2));
+}
+
+fn assert_refused(cmd: &mut Command, output: &Path, expected: &str) {
+    let out = cmd.output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "stderr: {stderr}");
+    assert!(
+        stderr.contains(expected),
+        "expected '{expected}' in: {stderr}"
+    );
+    assert!(!output.exists(), "an output folder was left behind");
+}
+
+#[test]
+fn image_missing_from_the_folder_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = small_scene(22, 6);
+    let (db, images, sparse) = inputs(tmp.path(), &scene, &scene);
+    let name = scene
+        .reconstruction
+        .images
+        .values()
+        .nth(2)
+        .unwrap()
+        .name
+        .clone();
+    std::fs::remove_file(images.join(&name)).unwrap();
+    let output = tmp.path().join("refined");
+    assert_refused(
+        &mut refine_cmd(&db, &images, &sparse, &output),
+        &output,
+        &name,
+    );
+}
+
+#[test]
+fn images_missing_from_the_database_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The database has 4 ground images, the model 8.
+    let db_scene = small_scene(23, 4);
+    let model_scene = small_scene(23, 8);
+    let (db, images, sparse) = inputs(tmp.path(), &db_scene, &model_scene);
+    let output = tmp.path().join("refined");
+    assert_refused(
+        &mut refine_cmd(&db, &images, &sparse, &output),
+        &output,
+        "are not in the database",
+    );
+}
+
+#[test]
+fn model_of_another_dataset_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Same image names, other scene: the keypoints differ.
+    let db_scene = small_scene(24, 6);
+    let model_scene = small_scene(25, 6);
+    let (db, images, sparse) = inputs(tmp.path(), &db_scene, &model_scene);
+    let output = tmp.path().join("refined");
+    assert_refused(
+        &mut refine_cmd(&db, &images, &sparse, &output),
+        &output,
+        "another dataset",
+    );
+}
+
+#[test]
+fn output_into_the_input_folder_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = small_scene(26, 4);
+    let (db, images, sparse) = inputs(tmp.path(), &scene, &scene);
+    let before = folder_bytes(&sparse);
+    let out = refine_cmd(&db, &images, &sparse, &sparse)
+        .arg("--overwrite")
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("input model's folder"));
+    assert_eq!(folder_bytes(&sparse), before);
+}
