@@ -7,8 +7,10 @@
 //! Run: `cargo bench --bench ba` (needs `colmap` on PATH, or `COLMAP=/path`).
 //! Scale with `BA_BENCH_AERIAL`, `BA_BENCH_GROUND` (images), `BA_BENCH_POINTS` (points
 //! per building; ground points are 2.5x that), `BA_BENCH_SIGMA` (px),
-//! `BA_BENCH_MODEL=DIR` to use an existing model instead (e.g. a real one; then no
-//! centre error is printed).
+//! `BA_BENCH_MODEL=DIR` to use an existing model instead (e.g. a real one), perturbed
+//! by `BA_BENCH_PERTURB` (default 0.005) times the spread of its camera centres
+//! (0.3 degree rotations too unless the fraction is 0); centre errors are then
+//! against the unperturbed model.
 //!
 //! Both sides: intrinsics either held constant (COLMAP:
 //! `--BundleAdjustment.refine_focal_length 0 --BundleAdjustment.refine_extra_params 0`)
@@ -38,7 +40,9 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
         .unwrap_or(default)
 }
 
-fn perturb(rec: &mut Reconstruction, seed: u64) {
+/// Rotates every pose by 0.3 degrees about a random axis, moves camera centres and
+/// points by up to `extent` per axis.
+fn perturb(rec: &mut Reconstruction, seed: u64, extent: f64) {
     let mut rng = Rng::new(seed);
     for image in rec.images.values_mut() {
         let pose = Rigid3::from_colmap(image.qvec, image.tvec);
@@ -58,7 +62,7 @@ fn perturb(rec: &mut Reconstruction, seed: u64) {
     }
     for point in rec.points3d.values_mut() {
         for c in &mut point.xyz {
-            *c += rng.range(-0.1, 0.1);
+            *c += rng.range(-extent / 2.0, extent / 2.0);
         }
     }
 }
@@ -165,11 +169,11 @@ fn colmap(
 
 fn print(run: &Run) {
     println!(
-        "  {:<38} mean reproj {:.5} px  centre error {}  wall {:.3} s",
+        "  {:<38} mean reproj {:.5} px  centre error (model units) {}  wall {:.3} s",
         run.label,
         run.figures.mean_reprojection_error_px,
         run.centre_error
-            .map_or("-".to_string(), |e| format!("{e:.5} m")),
+            .map_or("-".to_string(), |e| format!("{e:.3e}")),
         run.seconds
     );
 }
@@ -180,9 +184,33 @@ fn main() {
     let input = tmp.path().join("input");
     let (gt, description) = match std::env::var("BA_BENCH_MODEL") {
         Ok(dir) => {
-            let rec = read_model(Path::new(&dir)).expect("BA_BENCH_MODEL is a model");
+            let reference = read_model(Path::new(&dir)).expect("BA_BENCH_MODEL is a model");
+            let mut rec = reference.clone();
+            // Perturbation relative to the spread of the camera centres.
+            let fraction = env_or("BA_BENCH_PERTURB", 0.005);
+            let centres: Vec<_> = rec
+                .images
+                .values()
+                .map(|i| Rigid3::from_colmap(i.qvec, i.tvec).camera_center_in_world())
+                .collect();
+            let mean = centres
+                .iter()
+                .fold(nalgebra::Vector3::zeros(), |a, c| a + c)
+                / centres.len() as f64;
+            let spread = (centres
+                .iter()
+                .map(|c| (c - mean).norm_squared())
+                .sum::<f64>()
+                / centres.len() as f64)
+                .sqrt();
+            if fraction > 0.0 {
+                perturb(&mut rec, 7, fraction * spread);
+            }
             write_model(&rec, &input, ModelFormat::Binary, false).expect("copy");
-            (None, format!("model {dir}"))
+            (
+                Some(reference),
+                format!("model {dir}, perturbed by {fraction} x the camera spread; centre errors against the unperturbed model"),
+            )
         }
         Err(_) => {
             let sigma = env_or("BA_BENCH_SIGMA", 0.5);
@@ -198,7 +226,7 @@ fn main() {
             };
             let scene = Scene::generate(&options).expect("scene");
             let mut rec = scene.reconstruction.clone();
-            perturb(&mut rec, 7);
+            perturb(&mut rec, 7, 0.2);
             write_model(&rec, &input, ModelFormat::Binary, false).expect("write input");
             (
                 Some(scene.reconstruction),
