@@ -14,6 +14,7 @@ pub mod colmap;
 pub mod eval;
 pub mod geometry;
 pub mod matcher;
+pub mod refine;
 pub mod synthetic;
 pub mod tracks;
 pub mod util;
