@@ -12,7 +12,7 @@
 //!
 //! Decided:
 //! - Neighbourhoods are formed greedily, cores in descending `P_f` (ties by
-//!   coordinates, then by the canonical observation order): a core takes every
+//!   coordinates): a core takes every
 //!   not-yet-assigned observation within `d_th` of itself. So every observation is
 //!   within `d_th` of its keypoint (never chained further), each core is the most
 //!   confident point of what it absorbs, and two keypoints of an image are more than
@@ -149,16 +149,18 @@ fn connect_image(
         confidence.extend_from_slice(&pairs[pair].confidence);
     }
 
-    // Cores in descending P_f; ties by (x, y), then observation index.
-    let mut order: Vec<u32> = (0..total as u32).collect();
-    order.par_sort_unstable_by(|&a, &b| {
-        let (a, b) = (a as usize, b as usize);
-        confidence[b]
-            .total_cmp(&confidence[a])
-            .then(ordered_bits(points[a][0]).cmp(&ordered_bits(points[b][0])))
-            .then(ordered_bits(points[a][1]).cmp(&ordered_bits(points[b][1])))
-            .then(a.cmp(&b))
-    });
+    // Cores in descending P_f, ties by (x, y): one packed key per observation
+    // (P_f, x, y bits, observation index), sorted directly. Observations equal in
+    // P_f and position are interchangeable as cores.
+    let mut order: Vec<u128> = (0..total)
+        .map(|i| {
+            (u128::from(!ordered_bits(confidence[i])) << 96)
+                | (u128::from(ordered_bits(points[i][0])) << 64)
+                | (u128::from(ordered_bits(points[i][1])) << 32)
+                | i as u128
+        })
+        .collect();
+    order.par_sort_unstable();
 
     const UNASSIGNED: u32 = u32::MAX;
     let mut core_of = vec![UNASSIGNED; total];
@@ -174,8 +176,8 @@ fn connect_image(
         let d_th64 = f64::from(d_th);
         // The f32 search radius is widened a little; f64 distances decide.
         let search = d_th * d_th * (1.0 + 1e-4) + 1e-6;
-        for &o in &order {
-            let o = o as usize;
+        for &key in &order {
+            let o = key as u32 as usize;
             if core_of[o] != UNASSIGNED {
                 continue;
             }

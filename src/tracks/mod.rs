@@ -326,9 +326,12 @@ pub enum TracksError {
 
 // ------------------------------------------------------------------- shared steps
 
-/// Pairs checked, oriented as (smaller id, larger id), sorted by ids, and their
-/// matches sorted by (point1, point2, confidence): the canonical input order every
-/// strategy starts from. Also returns each image's size.
+/// Pairs checked, oriented as (smaller id, larger id) and sorted by ids: the
+/// canonical input order every strategy starts from. Also returns each image's size.
+///
+/// The matches within a pair need no canonical order: every later step orders by
+/// values (P_f, coordinates, keypoint indices), and observations equal in all of them
+/// are interchangeable, so their relative order cannot change the result.
 pub(crate) fn canonical_pairs(
     pairs: &[PairMatches],
 ) -> Result<(Vec<PairMatches>, BTreeMap<u32, [u32; 2]>), TracksError> {
@@ -368,13 +371,7 @@ pub(crate) fn canonical_pairs(
             });
         }
     }
-    use rayon::prelude::*;
-    out.par_iter_mut().for_each(sort_matches);
     Ok((out, sizes))
-}
-
-fn point_key(p: [f32; 2]) -> [u32; 2] {
-    [ordered_bits(p[0]), ordered_bits(p[1])]
 }
 
 /// Bits of a finite, non-negative f32 ordered like the value (-0.0 taken as 0.0).
@@ -384,23 +381,6 @@ pub(crate) fn ordered_bits(v: f32) -> u32 {
     } else {
         v.to_bits()
     }
-}
-
-fn sort_matches(p: &mut PairMatches) {
-    let n = p.len();
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    let key = |i: u32| {
-        let i = i as usize;
-        (
-            point_key(p.points1[i]),
-            point_key(p.points2[i]),
-            ordered_bits(p.confidence[i]),
-        )
-    };
-    order.sort_unstable_by_key(|&i| key(i));
-    p.points1 = order.iter().map(|&i| p.points1[i as usize]).collect();
-    p.points2 = order.iter().map(|&i| p.points2[i as usize]).collect();
-    p.confidence = order.iter().map(|&i| p.confidence[i as usize]).collect();
 }
 
 /// A candidate match of a pair after a strategy mapped its points to keypoints.
@@ -414,19 +394,29 @@ pub(crate) struct Candidate {
 /// One-to-one selection: candidates by descending `P_f` (ties by keypoint indices),
 /// each taken when neither of its keypoints is taken yet. Output sorted by `kp1`.
 pub(crate) fn one_to_one(
-    mut candidates: Vec<Candidate>,
+    candidates: Vec<Candidate>,
     num_kp1: usize,
     num_kp2: usize,
 ) -> (Vec<[u32; 2]>, Vec<f32>) {
-    candidates.sort_unstable_by(|a, b| {
-        b.confidence
-            .total_cmp(&a.confidence)
-            .then(a.kp1.cmp(&b.kp1))
-            .then(a.kp2.cmp(&b.kp2))
+    // One packed key per candidate: descending P_f, then kp1, then kp2.
+    let mut keys: Vec<u128> = candidates
+        .iter()
+        .map(|c| {
+            (u128::from(!ordered_bits(c.confidence)) << 64)
+                | (u128::from(c.kp1) << 32)
+                | u128::from(c.kp2)
+        })
+        .collect();
+    drop(candidates);
+    keys.sort_unstable();
+    let candidates = keys.into_iter().map(|k| Candidate {
+        kp1: (k >> 32) as u32,
+        kp2: k as u32,
+        confidence: f32::from_bits(!((k >> 64) as u32)),
     });
     let mut used1 = vec![false; num_kp1];
     let mut used2 = vec![false; num_kp2];
-    let mut kept: Vec<Candidate> = Vec::with_capacity(candidates.len());
+    let mut kept: Vec<Candidate> = Vec::new();
     for c in candidates {
         let (a, b) = (c.kp1 as usize, c.kp2 as usize);
         if !used1[a] && !used2[b] {
