@@ -1,7 +1,7 @@
 //! Track strategies on generated matches at the scale of a real scene.
 //!
-//! `cargo bench --bench tracks` (or `cargo bench --bench tracks -- IMAGES MATCHES` for
-//! other sizes; default 11 images, every pair, 55,000 matches per pair: 55 pairs,
+//! `cargo bench --bench tracks` (or `cargo bench --bench tracks -- IMAGES MATCHES
+//! [STRATEGY...]` for other sizes or only some of `connect`, `grid:N`, `none`; default 11 images, every pair, 55,000 matches per pair: 55 pairs,
 //! about 3 million matches and 6 million points, fountain-P11 at 1440 px with dense
 //! matching). Prints the wall time of `connect`, `grid:1` and `none` on the same input
 //! in this process, with the thread count, and the keypoints and matches each keeps.
@@ -79,6 +79,19 @@ fn main() {
         .collect();
     let images = args.first().copied().unwrap_or(11);
     let per_pair = args.get(1).copied().unwrap_or(55_000);
+    // Any other argument names a strategy to run (default: all three).
+    let mut strategies: Vec<TrackStrategy> = std::env::args()
+        .skip(1)
+        .filter(|a| a.parse::<usize>().is_err() && !a.starts_with('-'))
+        .filter_map(|a| a.parse().ok())
+        .collect();
+    if strategies.is_empty() {
+        strategies = vec![
+            TrackStrategy::default(),
+            TrackStrategy::Grid(1),
+            TrackStrategy::None,
+        ];
+    }
     let t = Instant::now();
     let pairs = generate(images, per_pair, 7);
     let matches: usize = pairs.iter().map(PairMatches::len).sum();
@@ -89,11 +102,7 @@ fn main() {
         t.elapsed().as_secs_f64(),
         rayon::current_num_threads()
     );
-    for strategy in [
-        TrackStrategy::default(),
-        TrackStrategy::Grid(1),
-        TrackStrategy::None,
-    ] {
+    for strategy in strategies {
         let mut times = Vec::new();
         let mut last = None;
         for _ in 0..3 {
