@@ -269,7 +269,9 @@ fn bad_input_is_named() {
         points2: vec![[f32::NAN, 1.0]],
         confidence: vec![0.5],
     };
-    let e = connect(&[p.clone()], 1.0).unwrap_err().to_string();
+    let e = connect(std::slice::from_ref(&p), 1.0)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("pair (4, 9)") && e.contains("image 9"), "{e}");
     let mut q = p.clone();
     q.points2[0] = [2.0, 2.0];

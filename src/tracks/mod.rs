@@ -24,8 +24,9 @@
 //! drops a keypoint matched twice to the same image). When two matches of a pair
 //! claim the same keypoint, the one with the higher `P_f` wins; ties are broken by the
 //! keypoint indices. Output is deterministic and independent of the order of the
-//! pairs and of the matches within a pair: inputs are put in a canonical order first
-//! (pairs by `(smaller id, larger id)`, matches by their coordinates and `P_f`).
+//! pairs and of the matches within a pair: pairs are put in `(smaller id, larger id)`
+//! order first, and every later choice is made on values (`P_f`, coordinates,
+//! keypoint indices), never on input positions.
 //!
 //! [`writer::write_tracked`] verifies each pair geometrically and writes the result
 //! into a COLMAP database; [`stats`] gives the paper's Table 6 numbers.
@@ -326,6 +327,9 @@ pub enum TracksError {
 
 // ------------------------------------------------------------------- shared steps
 
+/// `[width, height]` per image id.
+pub(crate) type ImageSizes = BTreeMap<u32, [u32; 2]>;
+
 /// Pairs checked, oriented as (smaller id, larger id) and sorted by ids: the
 /// canonical input order every strategy starts from. Also returns each image's size.
 ///
@@ -334,7 +338,7 @@ pub enum TracksError {
 /// are interchangeable, so their relative order cannot change the result.
 pub(crate) fn canonical_pairs(
     pairs: &[PairMatches],
-) -> Result<(Vec<PairMatches>, BTreeMap<u32, [u32; 2]>), TracksError> {
+) -> Result<(Vec<PairMatches>, ImageSizes), TracksError> {
     let mut sizes: BTreeMap<u32, [u32; 2]> = BTreeMap::new();
     let mut out = Vec::with_capacity(pairs.len());
     for p in pairs {
