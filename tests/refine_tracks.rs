@@ -166,3 +166,89 @@ fn two_rounds_keep_every_observation_within_the_last_threshold() {
     let (mean, _) = ba_support::aligned_centre_errors(&rec, &s.reconstruction);
     assert!(mean < 0.05 * sigma, "centre error {mean}");
 }
+
+/// A stand-in for multi-view track refinement: moves every observation to the exact
+/// projection of its 3D point (the scene's points and poses are exact, so this is
+/// what a perfect refiner would do).
+struct SnapToProjection;
+
+impl tiepoint::refine::TrackRefinement for SnapToProjection {
+    fn name(&self) -> &str {
+        "snap to projection"
+    }
+    fn refine_tracks(
+        &self,
+        rec: &mut Reconstruction,
+    ) -> Result<usize, Box<dyn std::error::Error + Send + Sync>> {
+        let mut moves = Vec::new();
+        for point in rec.points3d.values() {
+            for el in &point.track {
+                let image = &rec.images[&el.image_id];
+                let camera = &rec.cameras[&image.camera_id];
+                let pose = tiepoint::geometry::Rigid3::from_colmap(image.qvec, image.tvec);
+                let p = pose.transform_point(&Vector3::from(point.xyz));
+                let xy = camera
+                    .model
+                    .project(&camera.params, [p.x, p.y, p.z])
+                    .ok_or("behind the camera")?;
+                moves.push((*el, xy));
+            }
+        }
+        for (el, xy) in &moves {
+            rec.images.get_mut(&el.image_id).unwrap().points2d[el.point2d_idx as usize].xy = *xy;
+        }
+        Ok(moves.len())
+    }
+}
+
+struct Failing;
+
+impl tiepoint::refine::TrackRefinement for Failing {
+    fn name(&self) -> &str {
+        "failing"
+    }
+    fn refine_tracks(
+        &self,
+        _rec: &mut Reconstruction,
+    ) -> Result<usize, Box<dyn std::error::Error + Send + Sync>> {
+        Err("no features cached".into())
+    }
+}
+
+#[test]
+fn a_track_refinement_step_runs_before_the_first_bundle_adjustment() {
+    let mut rec = scene(0.5, 38).reconstruction;
+    let step = SnapToProjection;
+    let report = refine(
+        &mut rec,
+        &RefineOptions::default(),
+        Some(&step),
+        &mut |_: &str| {},
+    )
+    .unwrap();
+    let (name, moved) = report.track_refinement.clone().unwrap();
+    assert_eq!(name, "snap to projection");
+    assert!(moved > 1000);
+    // With exact observations the first bundle adjustment already starts at zero error.
+    assert!(report.rounds[0].bundle_adjustments[0].initial_rms_px < 1e-6);
+    // Only merges of distinct points that project within the threshold everywhere
+    // add error afterwards.
+    assert!(report.rounds[1].after.mean_reprojection_error_px < 0.05);
+
+    let mut other = scene(0.5, 38).reconstruction;
+    let before = other.clone();
+    let err = refine(
+        &mut other,
+        &RefineOptions::default(),
+        Some(&Failing),
+        &mut |_: &str| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("failing") && err.to_string().contains("no features cached"));
+    // Only the stored per-point errors were recomputed.
+    assert_eq!(other.images, before.images, "a failed step moved images");
+    for (id, p) in &other.points3d {
+        assert_eq!(p.xyz, before.points3d[id].xyz);
+        assert_eq!(p.track, before.points3d[id].track);
+    }
+}

@@ -294,18 +294,34 @@ fn point_systems(problem: &BaProblem, evals: &[ObsEval], lambda: f64) -> Vec<Poi
         .collect()
 }
 
-/// Block-sparse accumulation of the reduced camera system.
+/// Where the reduced camera system is accumulated.
+enum Storage {
+    /// Block `(a, b)`, `a <= b`: rows of block `a`, columns of block `b`, row-major.
+    Blocks(HashMap<(usize, usize), Vec<f64>>),
+    /// Row-major `n x n`; blocks `(a, b)`, `a <= b`, at their offsets (the upper
+    /// triangle plus full diagonal blocks).
+    Dense(Vec<f64>),
+}
+
+/// Accumulation of the reduced camera system, its right-hand side, gradient and the
+/// diagonal of `J^T W J` on the camera side.
 struct Accumulator {
-    blocks: HashMap<(usize, usize), Vec<f64>>,
+    storage: Storage,
+    size: usize,
     rhs: Vec<f64>,
     grad: Vec<f64>,
     u_diag: Vec<f64>,
 }
 
 impl Accumulator {
-    fn new(size: usize) -> Self {
+    fn new(size: usize, dense: bool) -> Self {
         Accumulator {
-            blocks: HashMap::new(),
+            storage: if dense {
+                Storage::Dense(vec![0.0; size * size])
+            } else {
+                Storage::Blocks(HashMap::new())
+            },
+            size,
             rhs: vec![0.0; size],
             grad: vec![0.0; size],
             u_diag: vec![0.0; size],
@@ -313,22 +329,34 @@ impl Accumulator {
     }
 
     fn merge(mut self, other: Accumulator) -> Accumulator {
-        let (mut big, small) = if self.blocks.len() >= other.blocks.len() {
-            (std::mem::take(&mut self.blocks), other.blocks)
-        } else {
-            (other.blocks, std::mem::take(&mut self.blocks))
-        };
-        for (key, values) in small {
-            match big.get_mut(&key) {
-                Some(target) => {
-                    for (t, v) in target.iter_mut().zip(values) {
-                        *t += v;
-                    }
-                }
-                None => {
-                    big.insert(key, values);
+        match (&mut self.storage, other.storage) {
+            (Storage::Dense(a), Storage::Dense(b)) => {
+                for (x, y) in a.iter_mut().zip(b) {
+                    *x += y;
                 }
             }
+            (Storage::Blocks(a), Storage::Blocks(b)) => {
+                let (mut big, small) = if a.len() >= b.len() {
+                    (std::mem::take(a), b)
+                } else {
+                    (b, std::mem::take(a))
+                };
+                for (key, values) in small {
+                    match big.get_mut(&key) {
+                        Some(target) => {
+                            for (t, v) in target.iter_mut().zip(values) {
+                                *t += v;
+                            }
+                        }
+                        None => {
+                            big.insert(key, values);
+                        }
+                    }
+                }
+                *a = big;
+            }
+            // Both sides are always built with the same storage.
+            _ => {}
         }
         for (a, b) in self.rhs.iter_mut().zip(other.rhs) {
             *a += b;
@@ -339,27 +367,38 @@ impl Accumulator {
         for (a, b) in self.u_diag.iter_mut().zip(other.u_diag) {
             *a += b;
         }
-        self.blocks = big;
         self
     }
 
-    /// Adds `scale * A^T B` (A: 3 x dim_a as rows of a 3-vector list, i.e. `a[k][i]`)
-    /// to the block `(block_a, block_b)`.
+    /// Adds `f(i, j)` to entry `(i, j)` of block `(block_a, block_b)`, `a <= b`.
     fn add_block(
         &mut self,
-        dims: &[usize],
+        layout: &Layout,
         block_a: usize,
         block_b: usize,
         f: impl Fn(usize, usize) -> f64,
     ) {
-        let (da, db) = (dims[block_a], dims[block_b]);
-        let entry = self
-            .blocks
-            .entry((block_a, block_b))
-            .or_insert_with(|| vec![0.0; da * db]);
-        for i in 0..da {
-            for j in 0..db {
-                entry[i * db + j] += f(i, j);
+        let (da, db) = (layout.dims[block_a], layout.dims[block_b]);
+        match &mut self.storage {
+            Storage::Blocks(blocks) => {
+                let entry = blocks
+                    .entry((block_a, block_b))
+                    .or_insert_with(|| vec![0.0; da * db]);
+                for i in 0..da {
+                    for j in 0..db {
+                        entry[i * db + j] += f(i, j);
+                    }
+                }
+            }
+            Storage::Dense(data) => {
+                let n = self.size;
+                let (oa, ob) = (layout.offsets[block_a], layout.offsets[block_b]);
+                for i in 0..da {
+                    let row = &mut data[(oa + i) * n + ob..(oa + i) * n + ob + db];
+                    for (j, x) in row.iter_mut().enumerate() {
+                        *x += f(i, j);
+                    }
+                }
             }
         }
     }
@@ -381,15 +420,26 @@ fn build_reduced_system(
     evals: &[ObsEval],
     systems: &[PointSystem],
     layout: &Layout,
+    dense: bool,
 ) -> Accumulator {
     let dims = &layout.dims;
     let offsets = &layout.offsets;
+    // Bound the number of partial accumulators (each dense one is n^2 doubles).
+    let threads = rayon::current_num_threads().max(1);
+    let max_partials = if dense {
+        let bytes = (layout.size * layout.size * 8).max(1);
+        threads.min((512 << 20) / bytes).max(1)
+    } else {
+        4 * threads
+    };
+    let min_len = problem.point_ranges.len().div_ceil(max_partials).max(1);
     problem
         .point_ranges
         .par_iter()
         .zip(systems.par_iter())
+        .with_min_len(min_len)
         .fold(
-            || Accumulator::new(layout.size),
+            || Accumulator::new(layout.size, dense),
             |mut acc, (range, system)| {
                 let obs = &evals[range.clone()];
                 // (block, dim, W, W V^-1) of every segment of the point.
@@ -408,7 +458,7 @@ fn build_reduced_system(
                         }
                         for sb in &segs {
                             if sa.block <= sb.block {
-                                acc.add_block(dims, sa.block, sb.block, |i, j| {
+                                acc.add_block(layout, sa.block, sb.block, |i, j| {
                                     e.w * (sa.j[0][i] * sb.j[0][j] + sa.j[1][i] * sb.j[1][j])
                                 });
                             }
@@ -433,7 +483,7 @@ fn build_reduced_system(
                 for (ba, _, wv) in &list {
                     for (bb, w, _) in &list {
                         if ba <= bb {
-                            acc.add_block(dims, *ba, *bb, |i, j| {
+                            acc.add_block(layout, *ba, *bb, |i, j| {
                                 -(wv[i][0] * w[j][0] + wv[i][1] * w[j][1] + wv[i][2] * w[j][2])
                             });
                         }
@@ -442,7 +492,7 @@ fn build_reduced_system(
                 acc
             },
         )
-        .reduce(|| Accumulator::new(layout.size), Accumulator::merge)
+        .reduce(|| Accumulator::new(layout.size, dense), Accumulator::merge)
 }
 
 /// Solves the damped reduced system; `None` when the factorisation fails.
@@ -472,21 +522,17 @@ fn solve_reduced(
     }
     match solver {
         LinearSolver::DenseCholesky => {
-            let mut s = Mat::<f64>::zeros(n, n);
-            for (&(a, b), values) in &acc.blocks {
-                let (oa, ob, db) = (layout.offsets[a], layout.offsets[b], layout.dims[b]);
-                for i in 0..layout.dims[a] {
-                    for j in 0..db {
-                        let v = values[i * db + j];
-                        if a == b {
-                            s[(oa + i, ob + j)] += v;
-                        } else {
-                            s[(oa + i, ob + j)] += v;
-                            s[(ob + j, oa + i)] += v;
-                        }
-                    }
+            let Storage::Dense(data) = &acc.storage else {
+                return None;
+            };
+            // The upper triangle (and full diagonal blocks) were accumulated.
+            let mut s = Mat::<f64>::from_fn(n, n, |r, c| {
+                if r <= c {
+                    data[r * n + c]
+                } else {
+                    data[c * n + r]
                 }
-            }
+            });
             for i in 0..n {
                 s[(i, i)] += diag_add[i];
             }
@@ -499,8 +545,11 @@ fn solve_reduced(
             }
         }
         LinearSolver::SparseCholesky => {
+            let Storage::Blocks(blocks) = &acc.storage else {
+                return None;
+            };
             let mut triplets = Vec::new();
-            for (&(a, b), values) in &acc.blocks {
+            for (&(a, b), values) in blocks {
                 let (oa, ob, db) = (layout.offsets[a], layout.offsets[b], layout.dims[b]);
                 for i in 0..layout.dims[a] {
                     for j in 0..db {
@@ -601,7 +650,13 @@ pub fn solve(problem: &mut BaProblem, options: &BaOptions) -> Result<BaSummary, 
         }
         iteration += 1;
         let systems = point_systems(problem, &evals, lambda);
-        let acc = build_reduced_system(problem, &evals, &systems, &layout);
+        let acc = build_reduced_system(
+            problem,
+            &evals,
+            &systems,
+            &layout,
+            solver == LinearSolver::DenseCholesky,
+        );
         let max_gradient = acc
             .grad
             .iter()
