@@ -10,6 +10,10 @@
 //! 4. bundle adjustment again, then the filter of step 2 once more, so that every
 //!    observation the round hands on is within `t`.
 //!
+//! Bundle adjustment defaults ([`ba::BaOptions`]): Cauchy loss with a 1 px scale,
+//! intrinsics constant (focal length and distortion with `refine_intrinsics`), the
+//! gauge fixed as COLMAP fixes it.
+//!
 //! Statistics (the paper's Table 8: 3D points, mean reprojection error, plus
 //! observations) are taken of the input and after every round. The mean
 //! reprojection error is COLMAP's: the mean over 3D points of each point's mean

@@ -22,6 +22,10 @@
 //!    accepted above 1e-3, then `lambda *= max(1/3, 1 - (2 rho - 1)^3)` (Nielsen),
 //!    else `lambda *= nu, nu *= 2`.
 //!
+//! Memory: the Jacobians of every observation are kept for the iteration (about
+//! 0.5 KB per observation), the dense reduced system as at most
+//! min(threads, 512 MB / (8 n^2)) partial sums of n x n doubles.
+//!
 //! Stops (like Ceres): relative cost decrease below `function_tolerance`, step below
 //! `parameter_tolerance * (|x| + parameter_tolerance)`, largest gradient entry below
 //! `gradient_tolerance`, `lambda` beyond 1e32, or `max_iterations` iterations
