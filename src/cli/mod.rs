@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod eval;
+pub mod match_cmd;
 pub mod model_convert;
 pub mod model_stats;
 pub mod synth;
@@ -23,6 +24,7 @@ pub enum Outcome {
 
 const EXAMPLES: &str = "\
 Examples:
+  tiepoint match --database_path db.db --image_path images/
   tiepoint model_convert --input_path sparse/0 --output_path sparse_txt --output_type TXT
   tiepoint model_stats --input_path sparse/0 --format json
   tiepoint eval pairs --database_path db.db --gt_path gt_dense_cameras --format json
@@ -48,6 +50,9 @@ pub enum Command {
     /// Metrics against ground truth (pair pose AUC, model accuracy, cloud distance).
     #[command(name = "eval")]
     Eval(eval::EvalArgs),
+    /// Detector-free matches of an image folder into a COLMAP database.
+    #[command(name = "match")]
+    Match(match_cmd::MatchArgs),
     #[command(name = "model_convert")]
     ModelConvert(model_convert::ModelConvertArgs),
     #[command(name = "model_stats")]
@@ -60,6 +65,7 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
         Command::Eval(args) => eval::run(args),
+        Command::Match(args) => match_cmd::run(args),
         Command::ModelConvert(args) => model_convert::run(args),
         Command::ModelStats(args) => model_stats::run(args),
         Command::Synth(args) => synth::run(args),

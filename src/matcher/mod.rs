@@ -14,5 +14,8 @@
 pub mod coarse;
 pub mod fine;
 pub mod network;
+pub mod pairs;
+pub mod pipeline;
 pub mod preprocess;
+pub mod store;
 pub mod weights_path;

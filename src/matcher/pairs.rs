@@ -1,0 +1,398 @@
+//! Which image pairs to match (`--pairs`).
+//!
+//! - `exhaustive` (default): every unordered pair.
+//! - `sequential:N`: each image with the next N in name order (video frames).
+//! - `spatial:N`: each image with its N nearest neighbours by position: the pose
+//!   prior position (`prior_tx/ty/tz`) of the database's `images` row, taken as
+//!   Cartesian metres. tiepoint reads no EXIF GPS itself; positions from GPS are to be
+//!   put there as Cartesian coordinates ([`gps_to_ecef`] converts WGS84). Every image
+//!   must have a position; one without is an error naming it.
+//! - `database:OTHER.db`: the pairs with at least [`MIN_DATABASE_INLIERS`] inliers in
+//!   `two_view_geometries` of another COLMAP database (e.g. a SIFT run, the paper's
+//!   protocol), matched by image name. OTHER.db is opened read-only and never written.
+//! - anything else is the path of a text file, one `name1 name2` per line (COLMAP's
+//!   and hloc's format); blank lines and lines starting with `#` are skipped.
+//!
+//! Pairs are unordered, returned as `(i, j)` indices into the image list with `i < j`,
+//! sorted and without duplicates; a pair of an image with itself is dropped. Names of a
+//! pair source that are not in the image list are returned as notices (the caller names
+//! them on stderr) rather than failing the run.
+use std::collections::{BTreeSet, HashMap};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use thiserror::Error;
+
+use crate::colmap::database::{Database, DatabaseError};
+
+/// A pair of another database counts with at least this many inliers (COLMAP's
+/// mapper's own minimum, `min_num_matches = 15`).
+pub const MIN_DATABASE_INLIERS: usize = 15;
+
+/// A `--pairs` value.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PairSpec {
+    Exhaustive,
+    Sequential(usize),
+    Spatial(usize),
+    Database(PathBuf),
+    File(PathBuf),
+}
+
+#[derive(Debug, Error)]
+pub enum PairsError {
+    #[error("--pairs {value}: {reason}")]
+    BadSpec { value: String, reason: String },
+    #[error("pairs file {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("pairs file {}, line {line}: expected `name1 name2`, got {text:?}", path.display())]
+    BadLine {
+        path: PathBuf,
+        line: usize,
+        text: String,
+    },
+    #[error("pairs database {}: {source}", path.display())]
+    Database {
+        path: PathBuf,
+        #[source]
+        source: DatabaseError,
+    },
+    #[error("spatial pairs need a position for every image (a pose prior position in the database; tiepoint reads no EXIF GPS); {name} has none")]
+    NoPosition { name: String },
+}
+
+impl FromStr for PairSpec {
+    type Err = PairsError;
+
+    fn from_str(value: &str) -> Result<Self, Self::Err> {
+        let bad = |reason: &str| PairsError::BadSpec {
+            value: value.to_owned(),
+            reason: reason.to_owned(),
+        };
+        let count = |n: &str| -> Result<usize, PairsError> {
+            match n.parse::<usize>() {
+                Ok(n) if n > 0 => Ok(n),
+                _ => Err(bad("N must be a positive whole number")),
+            }
+        };
+        if value == "exhaustive" {
+            return Ok(PairSpec::Exhaustive);
+        }
+        if let Some(n) = value.strip_prefix("sequential:") {
+            return Ok(PairSpec::Sequential(count(n)?));
+        }
+        if let Some(n) = value.strip_prefix("spatial:") {
+            return Ok(PairSpec::Spatial(count(n)?));
+        }
+        if let Some(p) = value.strip_prefix("database:") {
+            if p.is_empty() {
+                return Err(bad("database: needs the path of a COLMAP database"));
+            }
+            return Ok(PairSpec::Database(PathBuf::from(p)));
+        }
+        if value.is_empty() {
+            return Err(bad(
+                "expected exhaustive, sequential:N, spatial:N, database:PATH or a pairs file",
+            ));
+        }
+        Ok(PairSpec::File(PathBuf::from(value)))
+    }
+}
+
+/// An image a pair may use.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairImage {
+    /// Name in the database (path relative to the image folder).
+    pub name: String,
+    /// Position for `spatial:N` (metres, any Cartesian frame), when known.
+    pub position: Option<[f64; 3]>,
+}
+
+/// The pairs chosen and the notices about names not in the image list.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PairList {
+    pub pairs: Vec<(usize, usize)>,
+    pub notices: Vec<String>,
+}
+
+fn canonical(pairs: impl IntoIterator<Item = (usize, usize)>) -> Vec<(usize, usize)> {
+    pairs
+        .into_iter()
+        .filter(|(i, j)| i != j)
+        .map(|(i, j)| (i.min(j), i.max(j)))
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect()
+}
+
+/// Every unordered pair.
+pub fn exhaustive(n: usize) -> Vec<(usize, usize)> {
+    canonical((0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j))))
+}
+
+/// Each image with the next `overlap` images in the list's order.
+pub fn sequential(n: usize, overlap: usize) -> Vec<(usize, usize)> {
+    canonical((0..n).flat_map(|i| (i + 1..n.min(i + 1 + overlap)).map(move |j| (i, j))))
+}
+
+/// Each image with its `neighbours` nearest by position (ties by index).
+pub fn spatial(images: &[PairImage], neighbours: usize) -> Result<Vec<(usize, usize)>, PairsError> {
+    let positions: Vec<[f64; 3]> = images
+        .iter()
+        .map(|im| {
+            im.position
+                .filter(|p| p.iter().all(|v| v.is_finite()))
+                .ok_or_else(|| PairsError::NoPosition {
+                    name: im.name.clone(),
+                })
+        })
+        .collect::<Result<_, _>>()?;
+    let mut out = Vec::new();
+    for (i, p) in positions.iter().enumerate() {
+        let mut others: Vec<(f64, usize)> = positions
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(j, q)| {
+                let d: f64 = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum();
+                (d, j)
+            })
+            .collect();
+        others.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        out.extend(others.iter().take(neighbours).map(|&(_, j)| (i, j)));
+    }
+    Ok(canonical(out))
+}
+
+/// WGS84 latitude, longitude (degrees) and altitude (metres) to Earth-centred,
+/// Earth-fixed metres.
+pub fn gps_to_ecef(latitude_deg: f64, longitude_deg: f64, altitude_m: f64) -> [f64; 3] {
+    const A: f64 = 6_378_137.0;
+    const F: f64 = 1.0 / 298.257_223_563;
+    let e2 = F * (2.0 - F);
+    let (lat, lon) = (latitude_deg.to_radians(), longitude_deg.to_radians());
+    let n = A / (1.0 - e2 * lat.sin().powi(2)).sqrt();
+    [
+        (n + altitude_m) * lat.cos() * lon.cos(),
+        (n + altitude_m) * lat.cos() * lon.sin(),
+        (n * (1.0 - e2) + altitude_m) * lat.sin(),
+    ]
+}
+
+fn index_by_name(images: &[PairImage]) -> HashMap<&str, usize> {
+    images
+        .iter()
+        .enumerate()
+        .map(|(i, im)| (im.name.as_str(), i))
+        .collect()
+}
+
+/// Pairs named in a text file of `name1 name2` lines.
+pub fn from_file(path: &Path, images: &[PairImage]) -> Result<PairList, PairsError> {
+    let text = std::fs::read_to_string(path).map_err(|source| PairsError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let index = index_by_name(images);
+    let mut list = PairList::default();
+    let mut raw = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut words = line.split_whitespace();
+        let (Some(a), Some(b)) = (words.next(), words.next()) else {
+            return Err(PairsError::BadLine {
+                path: path.to_path_buf(),
+                line: n + 1,
+                text: line.to_owned(),
+            });
+        };
+        match (index.get(a), index.get(b)) {
+            (Some(&i), Some(&j)) => raw.push((i, j)),
+            _ => {
+                for name in [a, b] {
+                    if !index.contains_key(name) {
+                        list.notices.push(format!(
+                            "{}, line {}: image {name} is not among the images to match; pair skipped",
+                            path.display(),
+                            n + 1
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    list.pairs = canonical(raw);
+    Ok(list)
+}
+
+/// Pairs with at least [`MIN_DATABASE_INLIERS`] inliers in another database.
+pub fn from_database(path: &Path, images: &[PairImage]) -> Result<PairList, PairsError> {
+    let err = |source| PairsError::Database {
+        path: path.to_path_buf(),
+        source,
+    };
+    let other = Database::open_read_only(path).map_err(err)?;
+    let names: HashMap<u32, String> = other
+        .images()
+        .map_err(err)?
+        .into_iter()
+        .map(|im| (im.image_id, im.name))
+        .collect();
+    let index = index_by_name(images);
+    let mut list = PairList::default();
+    let mut raw = Vec::new();
+    let mut missing = BTreeSet::new();
+    for ((id1, id2), geometry) in other.all_two_view_geometries().map_err(err)? {
+        if geometry.inlier_matches.len() < MIN_DATABASE_INLIERS {
+            continue;
+        }
+        let found = |id: u32| names.get(&id).and_then(|n| index.get(n.as_str()).copied());
+        match (found(id1), found(id2)) {
+            (Some(i), Some(j)) => raw.push((i, j)),
+            _ => {
+                for id in [id1, id2] {
+                    if found(id).is_none() {
+                        missing.insert(
+                            names
+                                .get(&id)
+                                .cloned()
+                                .unwrap_or_else(|| format!("image id {id}")),
+                        );
+                    }
+                }
+            }
+        }
+    }
+    for name in missing {
+        list.notices.push(format!(
+            "{}: image {name} is not among the images to match; its pairs skipped",
+            path.display()
+        ));
+    }
+    list.pairs = canonical(raw);
+    Ok(list)
+}
+
+/// The pairs of `spec` over `images`.
+pub fn make_pairs(spec: &PairSpec, images: &[PairImage]) -> Result<PairList, PairsError> {
+    Ok(match spec {
+        PairSpec::Exhaustive => PairList {
+            pairs: exhaustive(images.len()),
+            notices: Vec::new(),
+        },
+        PairSpec::Sequential(n) => PairList {
+            pairs: sequential(images.len(), *n),
+            notices: Vec::new(),
+        },
+        PairSpec::Spatial(n) => PairList {
+            pairs: spatial(images, *n)?,
+            notices: Vec::new(),
+        },
+        PairSpec::Database(path) => from_database(path, images)?,
+        PairSpec::File(path) => from_file(path, images)?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn images(names: &[&str]) -> Vec<PairImage> {
+        names
+            .iter()
+            .map(|n| PairImage {
+                name: n.to_string(),
+                position: None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn specs_parse() {
+        assert_eq!(
+            "exhaustive".parse::<PairSpec>().unwrap(),
+            PairSpec::Exhaustive
+        );
+        assert_eq!(
+            "sequential:3".parse::<PairSpec>().unwrap(),
+            PairSpec::Sequential(3)
+        );
+        assert_eq!(
+            "spatial:5".parse::<PairSpec>().unwrap(),
+            PairSpec::Spatial(5)
+        );
+        assert_eq!(
+            "database:/x/sift.db".parse::<PairSpec>().unwrap(),
+            PairSpec::Database("/x/sift.db".into())
+        );
+        assert_eq!(
+            "pairs.txt".parse::<PairSpec>().unwrap(),
+            PairSpec::File("pairs.txt".into())
+        );
+        assert!("sequential:0".parse::<PairSpec>().is_err());
+        assert!("spatial:x".parse::<PairSpec>().is_err());
+        assert!("database:".parse::<PairSpec>().is_err());
+    }
+
+    #[test]
+    fn exhaustive_and_sequential_counts() {
+        assert_eq!(exhaustive(8).len(), 28);
+        assert_eq!(exhaustive(1), vec![]);
+        assert_eq!(
+            sequential(5, 2),
+            vec![(0, 1), (0, 2), (1, 2), (1, 3), (2, 3), (2, 4), (3, 4)]
+        );
+        assert_eq!(sequential(3, 10), exhaustive(3));
+    }
+
+    #[test]
+    fn spatial_takes_nearest_and_names_a_missing_position() {
+        let mut ims = images(&["a", "b", "c", "d"]);
+        let xs = [0.0, 1.0, 10.0, 11.5];
+        for (im, x) in ims.iter_mut().zip(xs) {
+            im.position = Some([x, 0.0, 0.0]);
+        }
+        assert_eq!(spatial(&ims, 1).unwrap(), vec![(0, 1), (1, 2), (2, 3)]);
+        ims[2].position = None;
+        let e = spatial(&ims, 1).unwrap_err().to_string();
+        assert!(e.contains(" c ") || e.contains("c has none"), "{e}");
+    }
+
+    #[test]
+    fn ecef_of_known_points() {
+        // Independent values: the equator at Greenwich is (a, 0, 0); the north pole is
+        // (0, 0, b) with b = a (1 - f) = 6356752.314 m.
+        let p = gps_to_ecef(0.0, 0.0, 0.0);
+        assert!((p[0] - 6_378_137.0).abs() < 1e-6 && p[1].abs() < 1e-6 && p[2].abs() < 1e-6);
+        let p = gps_to_ecef(90.0, 0.0, 0.0);
+        assert!(p[0].abs() < 1e-6 && (p[2] - 6_356_752.314_245).abs() < 1e-3);
+    }
+
+    #[test]
+    fn file_pairs_dedupe_and_name_unknown_images() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("pairs.txt");
+        std::fs::write(
+            &path,
+            "# comment\na.jpg b.jpg\nb.jpg a.jpg\n\nc.jpg a.jpg\na.jpg zz.jpg\nb.jpg b.jpg\n",
+        )
+        .unwrap();
+        let ims = images(&["a.jpg", "b.jpg", "c.jpg"]);
+        let list = from_file(&path, &ims).unwrap();
+        assert_eq!(list.pairs, vec![(0, 1), (0, 2)]);
+        assert_eq!(list.notices.len(), 1);
+        assert!(list.notices[0].contains("zz.jpg") && list.notices[0].contains("line 6"));
+        std::fs::write(&path, "a.jpg\n").unwrap();
+        assert!(matches!(
+            from_file(&path, &ims),
+            Err(PairsError::BadLine { line: 1, .. })
+        ));
+    }
+}

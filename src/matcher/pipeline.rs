@@ -1,0 +1,758 @@
+//! From images to per-pair sub-pixel matches: features (computed once per image and
+//! orientation, cached), coarse dual-softmax matching, bidirectional fine matching and
+//! the orientation search that makes the matcher survive in-plane rotation.
+//!
+//! # Rotation robustness (decided, with the reason)
+//! XFeat is not rotation invariant: beyond about ±45° dense matching collapses. The
+//! matcher therefore searches the in-plane rotation of B in 45° steps: B's network image
+//! is rotated by `k·45°` (k = 0..7) onto a canvas holding the whole rotated image
+//! ([`Rotation`]), the backbone runs on each rotated copy, and A (never rotated) is
+//! matched against each. The search runs on *scoring* features, the images resized to
+//! [`PipelineOptions::scoring_image_size`] (default half of `max_image_size`, at least
+//! 256 px): each scoring copy costs about a quarter of a full backbone run and each
+//! scoring coarse match about a sixteenth of a full one, so the eight scores together
+//! cost about two backbone runs per image and half a full coarse match per pair. The
+//! orientation with the most coarse mutual matches wins (ties: the smallest `k`); only
+//! for it is the full-resolution rotated copy computed (cached per image and `k`) and
+//! the full match run. Rotating the image rather than the feature map keeps the
+//! descriptors what the network was trained to produce; rotating a 1/8 feature map by
+//! 45° would interpolate descriptors between cells, which the network never saw.
+//! The matcher never looks at file names or metadata to guess a rotation.
+//!
+//! # Geometry of a rotated copy
+//! Coordinates here are *corner* coordinates (the first pixel spans `[0, 1]`, its centre
+//! at 0.5, as COLMAP's). With the base network image of `w × h` and the canvas of
+//! `W × H`, a point `p` of the base maps to `q = c' + R_k (p − c)` with `c = (w/2, h/2)`,
+//! `c' = (W/2, H/2)` and `R_k` the rotation by `k·45°` (x right, y down; exact 0/±1 for
+//! multiples of 90°, so those copies are exact pixel permutations). For odd `k` the
+//! canvas is square with side `(w + h)/√2` rounded up to a multiple of 32; for `k` = 2, 6
+//! it is `h × w`. Canvas pixels outside the rotated image get the image's mean grey
+//! (XFeat normalises its input per image; black padding would shift that and draw
+//! strong edges). Points come back through `p = c + R_kᵀ (q − c')`, then to original
+//! pixels by the per-axis resize ratio; a point more than one network pixel outside the
+//! image drops its match, one closer is clipped.
+//!
+//! # Output
+//! [`PairResult`]: the bidirectional two-anchor fine matches (see `fine`) of A's
+//! original-image COLMAP pixels against B's, each with its `P_f`, and the orientation
+//! chosen with every orientation's score.
+use std::collections::{HashMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+
+use thiserror::Error;
+
+use crate::matcher::coarse::{match_coarse, CoarseError, CoarseMatch, CoarseOptions};
+use crate::matcher::fine::{refine_bidirectional, FineError, FineOptions, GridGeometry};
+use crate::matcher::network::xfeat::{NetworkError, XFeat, DESC_DIM};
+use crate::matcher::preprocess::{prepare, GrayImage32, PreprocessError, SIDE_MULTIPLE};
+
+/// Orientations searched: `k·45°`, k = 0..7.
+pub const ORIENTATIONS: u8 = 8;
+
+/// Smallest scoring size chosen by default.
+pub const MIN_SCORING_IMAGE_SIZE: u32 = 256;
+
+/// Whether to search B's in-plane rotation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RotationMode {
+    /// Score the eight 45° orientations of B at the scoring size, match at the best.
+    Search,
+    /// Match the images as they are.
+    None,
+}
+
+/// Options of the per-pair pipeline.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PipelineOptions {
+    /// Longest side of the network input (never upscaled). Default 1440 (paper).
+    pub max_image_size: u32,
+    /// Longest side of the images the orientation search scores on.
+    pub scoring_image_size: u32,
+    pub rotation: RotationMode,
+    pub coarse: CoarseOptions,
+    pub fine: FineOptions,
+}
+
+impl PipelineOptions {
+    /// Defaults for a given `max_image_size`: scoring at half of it (at least 256 px,
+    /// at most `max_image_size`), rotation search on, default coarse and fine options.
+    pub fn with_max_image_size(max_image_size: u32) -> Self {
+        Self {
+            max_image_size,
+            scoring_image_size: default_scoring_size(max_image_size),
+            rotation: RotationMode::Search,
+            coarse: CoarseOptions::default(),
+            fine: FineOptions::default(),
+        }
+    }
+}
+
+impl Default for PipelineOptions {
+    fn default() -> Self {
+        Self::with_max_image_size(1440)
+    }
+}
+
+/// Half of `max_image_size`, at least [`MIN_SCORING_IMAGE_SIZE`], at most `max_image_size`.
+pub fn default_scoring_size(max_image_size: u32) -> u32 {
+    (max_image_size / 2)
+        .max(MIN_SCORING_IMAGE_SIZE)
+        .min(max_image_size)
+}
+
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    #[error("image {name}: {source}")]
+    Image {
+        name: String,
+        #[source]
+        source: PreprocessError,
+    },
+    #[error("image {name}: network: {source}")]
+    Network {
+        name: String,
+        #[source]
+        source: NetworkError,
+    },
+    #[error("pair {name_a} / {name_b}: coarse matching: {source}")]
+    Coarse {
+        name_a: String,
+        name_b: String,
+        #[source]
+        source: CoarseError,
+    },
+    #[error("pair {name_a} / {name_b}: fine matching: {source}")]
+    Fine {
+        name_a: String,
+        name_b: String,
+        #[source]
+        source: FineError,
+    },
+    #[error("pair {name_a} / {name_b}: fine head: {source}")]
+    FineHead {
+        name_a: String,
+        name_b: String,
+        #[source]
+        source: NetworkError,
+    },
+    #[error("image {name}: feature cache: {message}")]
+    Cache { name: String, message: String },
+    #[error("image index {index} is not in the image list of {count}")]
+    NoSuchImage { index: usize, count: usize },
+}
+
+/// A rotation of a base network image by `k·45°` onto a canvas (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rotation {
+    /// Multiples of 45°, 0..7.
+    pub k: u8,
+    /// `[width, height]` of the unrotated network image.
+    pub base: [u32; 2],
+    /// `[width, height]` of the canvas, multiples of 32.
+    pub canvas: [u32; 2],
+}
+
+impl Rotation {
+    /// The rotation by `k·45°` (k taken modulo 8) of a `base_width × base_height` image.
+    pub fn new(k: u8, base_width: u32, base_height: u32) -> Rotation {
+        let k = k % ORIENTATIONS;
+        let canvas = match k {
+            0 | 4 => [base_width, base_height],
+            2 | 6 => [base_height, base_width],
+            _ => {
+                let side = f64::from(base_width + base_height) * std::f64::consts::FRAC_1_SQRT_2;
+                let m = f64::from(SIDE_MULTIPLE);
+                let side = ((side / m).ceil() * m) as u32;
+                [side, side]
+            }
+        };
+        Rotation {
+            k,
+            base: [base_width, base_height],
+            canvas,
+        }
+    }
+
+    /// The angle in degrees.
+    pub fn degrees(&self) -> f64 {
+        f64::from(self.k) * 45.0
+    }
+
+    /// `(cos, sin)` of the angle, exact for multiples of 90°.
+    fn cos_sin(&self) -> (f64, f64) {
+        let r = std::f64::consts::FRAC_1_SQRT_2;
+        let cos = [1.0, r, 0.0, -r, -1.0, -r, 0.0, r];
+        let sin = [0.0, r, 1.0, r, 0.0, -r, -1.0, -r];
+        (cos[self.k as usize], sin[self.k as usize])
+    }
+
+    /// A base point (corner coordinates) on the canvas.
+    pub fn canvas_from_base(&self, p: [f64; 2]) -> [f64; 2] {
+        let (c, s) = self.cos_sin();
+        let (dx, dy) = (
+            p[0] - f64::from(self.base[0]) / 2.0,
+            p[1] - f64::from(self.base[1]) / 2.0,
+        );
+        [
+            f64::from(self.canvas[0]) / 2.0 + c * dx - s * dy,
+            f64::from(self.canvas[1]) / 2.0 + s * dx + c * dy,
+        ]
+    }
+
+    /// A canvas point (corner coordinates) back on the base image.
+    pub fn base_from_canvas(&self, q: [f64; 2]) -> [f64; 2] {
+        let (c, s) = self.cos_sin();
+        let (dx, dy) = (
+            q[0] - f64::from(self.canvas[0]) / 2.0,
+            q[1] - f64::from(self.canvas[1]) / 2.0,
+        );
+        [
+            f64::from(self.base[0]) / 2.0 + c * dx + s * dy,
+            f64::from(self.base[1]) / 2.0 - s * dx + c * dy,
+        ]
+    }
+}
+
+/// Rotates a network image by `k·45°` onto its canvas (bilinear; mean grey outside).
+pub fn rotate_image(image: &GrayImage32, k: u8) -> (GrayImage32, Rotation) {
+    let rotation = Rotation::new(k, image.width, image.height);
+    if rotation.k == 0 {
+        return (image.clone(), rotation);
+    }
+    let (w, h) = (image.width as usize, image.height as usize);
+    let mean = if image.data.is_empty() {
+        0.0
+    } else {
+        (image.data.iter().map(|&v| f64::from(v)).sum::<f64>() / image.data.len() as f64) as f32
+    };
+    let [cw, ch] = rotation.canvas;
+    let mut data = vec![mean; cw as usize * ch as usize];
+    for (row, out) in data.chunks_exact_mut(cw as usize).enumerate() {
+        for (col, value) in out.iter_mut().enumerate() {
+            let p = rotation.base_from_canvas([col as f64 + 0.5, row as f64 + 0.5]);
+            // Index coordinates (pixel centres at integers).
+            let (x, y) = (p[0] - 0.5, p[1] - 0.5);
+            if x < -0.5 || y < -0.5 || x > w as f64 - 0.5 || y > h as f64 - 0.5 {
+                continue;
+            }
+            let x = x.clamp(0.0, (w - 1) as f64);
+            let y = y.clamp(0.0, (h - 1) as f64);
+            let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+            let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+            let at = |xx: usize, yy: usize| image.data[yy * w + xx];
+            let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+            let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+            *value = top * (1.0 - fy) + bottom * fy;
+        }
+    }
+    (
+        GrayImage32 {
+            width: cw,
+            height: ch,
+            data,
+        },
+        rotation,
+    )
+}
+
+/// The dense descriptors of one image at one size and orientation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ImageFeatures {
+    /// `[width, height]` of the original image.
+    pub original: [u32; 2],
+    /// How the network input (the canvas) relates to the unrotated network image.
+    pub rotation: Rotation,
+    /// Grid size: `canvas / 8`.
+    pub w8: usize,
+    pub h8: usize,
+    /// Raw (not normalised) descriptors, `h8·w8 × 64`, cell `(i, j)` at `(i·w8 + j)·64`.
+    pub desc: Vec<f32>,
+}
+
+impl ImageFeatures {
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.w8 * self.h8
+    }
+
+    /// The grid as the fine decoder sees it: the canvas in network pixels, with a
+    /// ratio of 1 so that decoded points come out in canvas corner coordinates.
+    fn grid(&self) -> GridGeometry {
+        GridGeometry {
+            network_width: self.rotation.canvas[0],
+            network_height: self.rotation.canvas[1],
+            original_width: self.rotation.canvas[0],
+            original_height: self.rotation.canvas[1],
+        }
+    }
+
+    /// A canvas point (corner coordinates) in original-image COLMAP pixels; `None`
+    /// when it lies more than one network pixel outside the image.
+    pub fn to_original(&self, q: [f64; 2]) -> Option<[f64; 2]> {
+        let p = self.rotation.base_from_canvas(q);
+        let [bw, bh] = self.rotation.base.map(f64::from);
+        if p[0] < -1.0 || p[1] < -1.0 || p[0] > bw + 1.0 || p[1] > bh + 1.0 {
+            return None;
+        }
+        let [ow, oh] = self.original.map(f64::from);
+        Some([
+            (p[0].clamp(0.0, bw) * ow / bw).clamp(0.0, ow),
+            (p[1].clamp(0.0, bh) * oh / bh).clamp(0.0, oh),
+        ])
+    }
+}
+
+/// Runs the backbone on `gray` (the original image) resized to `image_size` and
+/// rotated by `k·45°`.
+pub fn compute_features(
+    net: &XFeat,
+    gray: &GrayImage32,
+    image_size: u32,
+    k: u8,
+    name: &str,
+) -> Result<ImageFeatures, PipelineError> {
+    let prepared = prepare(gray, image_size, name).map_err(|source| PipelineError::Image {
+        name: name.to_owned(),
+        source,
+    })?;
+    let (canvas, rotation) = rotate_image(&prepared.image, k);
+    let dense = net
+        .dense_features(&canvas)
+        .map_err(|source| PipelineError::Network {
+            name: name.to_owned(),
+            source,
+        })?;
+    Ok(ImageFeatures {
+        original: [prepared.original_width, prepared.original_height],
+        rotation,
+        w8: dense.w8,
+        h8: dense.h8,
+        desc: dense.desc,
+    })
+}
+
+/// What identifies one cached feature map of an image.
+#[derive(Clone, Debug, PartialEq, Eq, Hash)]
+pub struct FeatureKey {
+    /// The image's index in the caller's list.
+    pub image: usize,
+    /// Longest side the image was resized to.
+    pub image_size: u32,
+    /// Orientation, multiples of 45°.
+    pub k: u8,
+}
+
+/// Where features persist between runs (the match store implements it).
+pub trait FeatureCache: Sync {
+    /// The cached features, or `None` when absent or stale.
+    fn load(&self, image: &ImageSource, image_size: u32, k: u8) -> Option<ImageFeatures>;
+    /// Saves features; a failure is reported, matching goes on.
+    fn save(
+        &self,
+        image: &ImageSource,
+        image_size: u32,
+        k: u8,
+        features: &ImageFeatures,
+    ) -> Result<(), String>;
+}
+
+/// One image as the pipeline sees it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ImageSource {
+    /// The name in the database (path relative to the image folder).
+    pub name: String,
+    pub path: PathBuf,
+}
+
+/// Counts of the work done, for reports and tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ExtractorCounts {
+    /// Backbone runs.
+    pub network_runs: usize,
+    /// Feature maps read from the persistent cache.
+    pub cache_loads: usize,
+    /// Image decodes.
+    pub decodes: usize,
+}
+
+/// Features on demand: memory, then the persistent cache, then the network.
+///
+/// Memory holds at most `memory_entries` feature maps (oldest dropped first); the
+/// persistent cache, when given, holds all of them.
+pub struct Extractor<'a> {
+    net: &'a XFeat,
+    images: Vec<ImageSource>,
+    cache: Option<&'a dyn FeatureCache>,
+    memory: Mutex<(
+        HashMap<FeatureKey, Arc<ImageFeatures>>,
+        VecDeque<FeatureKey>,
+    )>,
+    memory_entries: usize,
+    counts: Mutex<ExtractorCounts>,
+}
+
+impl<'a> Extractor<'a> {
+    pub fn new(
+        net: &'a XFeat,
+        images: Vec<ImageSource>,
+        cache: Option<&'a dyn FeatureCache>,
+    ) -> Extractor<'a> {
+        Extractor {
+            net,
+            images,
+            cache,
+            memory: Mutex::new((HashMap::new(), VecDeque::new())),
+            memory_entries: 64,
+            counts: Mutex::new(ExtractorCounts::default()),
+        }
+    }
+
+    pub fn net(&self) -> &XFeat {
+        self.net
+    }
+
+    pub fn images(&self) -> &[ImageSource] {
+        &self.images
+    }
+
+    pub fn counts(&self) -> ExtractorCounts {
+        self.counts.lock().map(|c| *c).unwrap_or_default()
+    }
+
+    fn source(&self, image: usize) -> Result<&ImageSource, PipelineError> {
+        self.images.get(image).ok_or(PipelineError::NoSuchImage {
+            index: image,
+            count: self.images.len(),
+        })
+    }
+
+    fn remember(&self, key: FeatureKey, features: Arc<ImageFeatures>) {
+        if let Ok(mut guard) = self.memory.lock() {
+            let (map, order) = &mut *guard;
+            if map.insert(key.clone(), features).is_none() {
+                order.push_back(key);
+            }
+            while order.len() > self.memory_entries {
+                if let Some(old) = order.pop_front() {
+                    map.remove(&old);
+                }
+            }
+        }
+    }
+
+    fn recall(&self, key: &FeatureKey) -> Option<Arc<ImageFeatures>> {
+        self.memory.lock().ok()?.0.get(key).cloned()
+    }
+
+    fn bump(&self, f: impl FnOnce(&mut ExtractorCounts)) {
+        if let Ok(mut c) = self.counts.lock() {
+            f(&mut c);
+        }
+    }
+
+    /// Decodes an image to XFeat's grey.
+    pub fn decode(&self, image: usize) -> Result<GrayImage32, PipelineError> {
+        let src = self.source(image)?;
+        self.bump(|c| c.decodes += 1);
+        let img = image::open(&src.path).map_err(|source| PipelineError::Image {
+            name: src.name.clone(),
+            source: PreprocessError::Read {
+                path: src.path.clone(),
+                source,
+            },
+        })?;
+        Ok(GrayImage32::from_dynamic(&img))
+    }
+
+    /// The features of `image` at `image_size`, rotated by `k·45°`.
+    pub fn features(
+        &self,
+        image: usize,
+        image_size: u32,
+        k: u8,
+    ) -> Result<Arc<ImageFeatures>, PipelineError> {
+        Ok(self.features_many(image, image_size, &[k])?.remove(0))
+    }
+
+    /// The features of `image` at `image_size` for each orientation in `ks`, decoding
+    /// the image at most once.
+    pub fn features_many(
+        &self,
+        image: usize,
+        image_size: u32,
+        ks: &[u8],
+    ) -> Result<Vec<Arc<ImageFeatures>>, PipelineError> {
+        let src = self.source(image)?.clone();
+        let mut out: Vec<Option<Arc<ImageFeatures>>> = Vec::with_capacity(ks.len());
+        for &k in ks {
+            let key = FeatureKey {
+                image,
+                image_size,
+                k,
+            };
+            let mut found = self.recall(&key);
+            if found.is_none() {
+                if let Some(f) = self.cache.and_then(|c| c.load(&src, image_size, k)) {
+                    self.bump(|c| c.cache_loads += 1);
+                    let f = Arc::new(f);
+                    self.remember(key, f.clone());
+                    found = Some(f);
+                }
+            }
+            out.push(found);
+        }
+        if out.iter().any(Option::is_none) {
+            let gray = self.decode(image)?;
+            for (slot, &k) in out.iter_mut().zip(ks) {
+                if slot.is_some() {
+                    continue;
+                }
+                let f = compute_features(self.net, &gray, image_size, k, &src.name)?;
+                self.bump(|c| c.network_runs += 1);
+                if let Some(cache) = self.cache {
+                    if let Err(message) = cache.save(&src, image_size, k, &f) {
+                        return Err(PipelineError::Cache {
+                            name: src.name.clone(),
+                            message,
+                        });
+                    }
+                }
+                let f = Arc::new(f);
+                self.remember(
+                    FeatureKey {
+                        image,
+                        image_size,
+                        k,
+                    },
+                    f.clone(),
+                );
+                *slot = Some(f);
+            }
+        }
+        Ok(out.into_iter().flatten().collect())
+    }
+}
+
+/// The matches of one pair.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairResult {
+    /// Points in A, original-image COLMAP pixels (first pixel centre at 0.5).
+    pub points_a: Vec<[f32; 2]>,
+    /// The corresponding points in B, same convention.
+    pub points_b: Vec<[f32; 2]>,
+    /// `P_f` of each match.
+    pub confidence: Vec<f32>,
+    /// The orientation of B matched, multiples of 45°.
+    pub rotation_k: u8,
+    /// Coarse mutual matches per orientation at the scoring size (empty without search).
+    pub orientation_scores: Vec<usize>,
+    /// Coarse mutual matches at full size.
+    pub coarse_matches: usize,
+}
+
+/// The orientation with the most matches (the smallest `k` on ties).
+pub fn best_orientation(scores: &[usize]) -> u8 {
+    let mut best = 0usize;
+    for (k, &s) in scores.iter().enumerate() {
+        if s > scores[best] {
+            best = k;
+        }
+    }
+    best as u8
+}
+
+fn coarse(
+    a: &ImageFeatures,
+    b: &ImageFeatures,
+    options: &CoarseOptions,
+    names: (&str, &str),
+) -> Result<Vec<CoarseMatch>, PipelineError> {
+    match_coarse(&a.desc, &b.desc, DESC_DIM, options).map_err(|source| PipelineError::Coarse {
+        name_a: names.0.to_owned(),
+        name_b: names.1.to_owned(),
+        source,
+    })
+}
+
+/// Matches image `a` against image `b` (indices into the extractor's list).
+pub fn match_pair(
+    extractor: &Extractor<'_>,
+    a: usize,
+    b: usize,
+    options: &PipelineOptions,
+) -> Result<PairResult, PipelineError> {
+    let name_a = extractor.source(a)?.name.clone();
+    let name_b = extractor.source(b)?.name.clone();
+    let names = (name_a.as_str(), name_b.as_str());
+    let (rotation_k, orientation_scores) = match options.rotation {
+        RotationMode::None => (0u8, Vec::new()),
+        RotationMode::Search => {
+            let size = options.scoring_image_size;
+            let fa = extractor.features(a, size, 0)?;
+            let ks: Vec<u8> = (0..ORIENTATIONS).collect();
+            let fbs = extractor.features_many(b, size, &ks)?;
+            let mut scores = Vec::with_capacity(fbs.len());
+            for fb in &fbs {
+                scores.push(coarse(&fa, fb, &options.coarse, names)?.len());
+            }
+            (best_orientation(&scores), scores)
+        }
+    };
+    let fa = extractor.features(a, options.max_image_size, 0)?;
+    let fb = extractor.features(b, options.max_image_size, rotation_k)?;
+    let coarse_matches = coarse(&fa, &fb, &options.coarse, names)?;
+    let n = coarse_matches.len();
+    let mut desc_a = Vec::with_capacity(n * DESC_DIM);
+    let mut desc_b = Vec::with_capacity(n * DESC_DIM);
+    for m in &coarse_matches {
+        let (ia, ib) = (m.idx_a as usize, m.idx_b as usize);
+        desc_a.extend_from_slice(&fa.desc[ia * DESC_DIM..(ia + 1) * DESC_DIM]);
+        desc_b.extend_from_slice(&fb.desc[ib * DESC_DIM..(ib + 1) * DESC_DIM]);
+    }
+    let head_error = |source| PipelineError::FineHead {
+        name_a: name_a.clone(),
+        name_b: name_b.clone(),
+        source,
+    };
+    let (logits_ab, logits_ba) = if n == 0 {
+        (Vec::new(), Vec::new())
+    } else {
+        (
+            extractor
+                .net()
+                .fine_logits(&desc_a, &desc_b, n)
+                .map_err(head_error)?,
+            extractor
+                .net()
+                .fine_logits(&desc_b, &desc_a, n)
+                .map_err(head_error)?,
+        )
+    };
+    let fine = refine_bidirectional(
+        &coarse_matches,
+        &logits_ab,
+        &logits_ba,
+        &fa.grid(),
+        &fb.grid(),
+        &options.fine,
+    )
+    .map_err(|source| PipelineError::Fine {
+        name_a: name_a.clone(),
+        name_b: name_b.clone(),
+        source,
+    })?;
+    let mut result = PairResult {
+        points_a: Vec::with_capacity(fine.len()),
+        points_b: Vec::with_capacity(fine.len()),
+        confidence: Vec::with_capacity(fine.len()),
+        rotation_k,
+        orientation_scores,
+        coarse_matches: n,
+    };
+    for m in &fine {
+        let (Some(pa), Some(pb)) = (fa.to_original(m.point_a), fb.to_original(m.point_b)) else {
+            continue;
+        };
+        result.points_a.push([pa[0] as f32, pa[1] as f32]);
+        result.points_b.push([pb[0] as f32, pb[1] as f32]);
+        result.confidence.push(m.confidence.clamp(0.0, 1.0));
+    }
+    Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotations_round_trip_and_compose() {
+        for k in 0..8u8 {
+            let r = Rotation::new(k, 640, 480);
+            for p in [[0.0, 0.0], [640.0, 480.0], [12.5, 300.25], [320.0, 240.0]] {
+                let q = r.canvas_from_base(p);
+                let back = r.base_from_canvas(q);
+                assert!((back[0] - p[0]).abs() < 1e-9 && (back[1] - p[1]).abs() < 1e-9);
+                // Inside the canvas.
+                assert!(
+                    q[0] >= -1e-9 && q[0] <= f64::from(r.canvas[0]) + 1e-9,
+                    "{k} {q:?}"
+                );
+                assert!(
+                    q[1] >= -1e-9 && q[1] <= f64::from(r.canvas[1]) + 1e-9,
+                    "{k} {q:?}"
+                );
+            }
+            assert_eq!(r.canvas[0] % SIDE_MULTIPLE, 0);
+            assert_eq!(r.canvas[1] % SIDE_MULTIPLE, 0);
+        }
+        // 90° (k = 2) sends the x axis to the y axis (x right, y down).
+        let r = Rotation::new(2, 640, 480);
+        assert_eq!(r.canvas, [480, 640]);
+        let a = r.canvas_from_base([320.0, 240.0]);
+        let b = r.canvas_from_base([330.0, 240.0]);
+        assert!((b[0] - a[0]).abs() < 1e-12 && (b[1] - a[1] - 10.0).abs() < 1e-12);
+        // 45° then 45° equals 90° up to the canvas offset: directions compose.
+        let r1 = Rotation::new(1, 64, 64);
+        let d0 = r1.canvas_from_base([32.0, 32.0]);
+        let d1 = r1.canvas_from_base([42.0, 32.0]);
+        let h = std::f64::consts::FRAC_1_SQRT_2 * 10.0;
+        assert!((d1[0] - d0[0] - h).abs() < 1e-9 && (d1[1] - d0[1] - h).abs() < 1e-9);
+    }
+
+    #[test]
+    fn quarter_turns_are_exact_pixel_permutations() {
+        let (w, h) = (64usize, 32usize);
+        let data: Vec<f32> = (0..w * h).map(|i| i as f32).collect();
+        let img = GrayImage32 {
+            width: w as u32,
+            height: h as u32,
+            data,
+        };
+        let (r, rot) = rotate_image(&img, 2);
+        assert_eq!((r.width, r.height), (32, 64));
+        // Independent derivation: x right, y down, rotation by +90° maps base pixel
+        // (x, y) to canvas pixel (h - 1 - y, x).
+        for y in 0..h {
+            for x in 0..w {
+                let (cx, cy) = (h - 1 - y, x);
+                assert_eq!(r.data[cy * h + cx], img.data[y * w + x], "({x}, {y})");
+            }
+        }
+        let (r4, _) = rotate_image(&img, 4);
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(r4.data[(h - 1 - y) * w + (w - 1 - x)], img.data[y * w + x]);
+            }
+        }
+        assert_eq!(rot.k, 2);
+    }
+
+    #[test]
+    fn points_outside_the_image_are_dropped_and_near_ones_clipped() {
+        let f = ImageFeatures {
+            original: [1000, 500],
+            rotation: Rotation::new(1, 640, 320),
+            w8: 0,
+            h8: 0,
+            desc: Vec::new(),
+        };
+        // Canvas corner: far outside the rotated image.
+        assert_eq!(f.to_original([0.0, 0.0]), None);
+        let r = f.rotation;
+        let q = r.canvas_from_base([320.0, 160.0]);
+        let p = f.to_original(q).unwrap();
+        assert!((p[0] - 500.0).abs() < 1e-9 && (p[1] - 250.0).abs() < 1e-9);
+        let q = r.canvas_from_base([-0.5, 10.0]);
+        let p = f.to_original(q).unwrap();
+        assert_eq!(p[0], 0.0);
+    }
+
+    #[test]
+    fn best_orientation_prefers_most_then_smallest() {
+        assert_eq!(best_orientation(&[3, 9, 2, 9, 0, 0, 0, 0]), 1);
+        assert_eq!(best_orientation(&[0; 8]), 0);
+        assert_eq!(best_orientation(&[1, 0, 0, 0, 0, 0, 0, 7]), 7);
+    }
+}
