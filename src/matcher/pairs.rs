@@ -359,7 +359,11 @@ mod tests {
         for (im, x) in ims.iter_mut().zip(xs) {
             im.position = Some([x, 0.0, 0.0]);
         }
-        assert_eq!(spatial(&ims, 1).unwrap(), vec![(0, 1), (1, 2), (2, 3)]);
+        assert_eq!(spatial(&ims, 1).unwrap(), vec![(0, 1), (2, 3)]);
+        assert_eq!(
+            spatial(&ims, 2).unwrap(),
+            vec![(0, 1), (0, 2), (1, 2), (1, 3), (2, 3)]
+        );
         ims[2].position = None;
         let e = spatial(&ims, 1).unwrap_err().to_string();
         assert!(e.contains(" c ") || e.contains("c has none"), "{e}");
@@ -394,5 +398,65 @@ mod tests {
             from_file(&path, &ims),
             Err(PairsError::BadLine { line: 1, .. })
         ));
+    }
+
+    #[test]
+    fn database_pairs_need_15_inliers_and_leave_the_source_unchanged() {
+        use crate::colmap::database::{CameraRecord, ImageRecord, TwoViewConfig, TwoViewGeometry};
+        use crate::colmap::CameraModel;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sift.db");
+        {
+            let mut db = Database::create(&path).unwrap();
+            let mut w = db.writer(false).unwrap();
+            let cam = w
+                .add_camera(&CameraRecord {
+                    camera_id: 0,
+                    model: CameraModel::SimpleRadial,
+                    width: 100,
+                    height: 80,
+                    params: vec![120.0, 50.0, 40.0, 0.0],
+                    prior_focal_length: false,
+                })
+                .unwrap();
+            let mut ids = Vec::new();
+            for name in ["a.jpg", "b.jpg", "c.jpg", "gone.jpg"] {
+                let (id, _) = w
+                    .add_image(&ImageRecord {
+                        image_id: 0,
+                        name: name.into(),
+                        camera_id: cam,
+                        priors: None,
+                    })
+                    .unwrap();
+                ids.push(id);
+            }
+            let geometry = |n: u32| {
+                TwoViewGeometry::from_inliers(
+                    TwoViewConfig::Uncalibrated,
+                    (0..n).map(|i| [i, i]).collect(),
+                )
+            };
+            // a-b 15 inliers (kept), c-b 30 (kept, stored swapped), a-c 14 (dropped),
+            // a-gone 40 (gone.jpg is not to be matched: a notice).
+            w.write_two_view_geometry(ids[0], ids[1], &geometry(15))
+                .unwrap();
+            w.write_two_view_geometry(ids[2], ids[1], &geometry(30))
+                .unwrap();
+            w.write_two_view_geometry(ids[0], ids[2], &geometry(14))
+                .unwrap();
+            w.write_two_view_geometry(ids[0], ids[3], &geometry(40))
+                .unwrap();
+            w.commit().unwrap();
+        }
+        let before = std::fs::read(&path).unwrap();
+        let ims = images(&["a.jpg", "b.jpg", "c.jpg"]);
+        let list = from_database(&path, &ims).unwrap();
+        assert_eq!(list.pairs, vec![(0, 1), (1, 2)]);
+        assert_eq!(list.notices.len(), 1);
+        assert!(list.notices[0].contains("gone.jpg"));
+        assert_eq!(std::fs::read(&path).unwrap(), before);
+        let spec: PairSpec = format!("database:{}", path.display()).parse().unwrap();
+        assert_eq!(make_pairs(&spec, &ims).unwrap().pairs, vec![(0, 1), (1, 2)]);
     }
 }
