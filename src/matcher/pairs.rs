@@ -59,7 +59,7 @@ pub enum PairsError {
     Database {
         path: PathBuf,
         #[source]
-        source: DatabaseError,
+        source: Box<DatabaseError>,
     },
     #[error("spatial pairs need a position for every image (a pose prior position in the database; tiepoint reads no EXIF GPS); {name} has none")]
     NoPosition { name: String },
@@ -236,7 +236,7 @@ pub fn from_file(path: &Path, images: &[PairImage]) -> Result<PairList, PairsErr
 pub fn from_database(path: &Path, images: &[PairImage]) -> Result<PairList, PairsError> {
     let err = |source| PairsError::Database {
         path: path.to_path_buf(),
-        source,
+        source: Box::new(source),
     };
     let other = Database::open_read_only(path).map_err(err)?;
     let names: HashMap<u32, String> = other

@@ -113,7 +113,7 @@ pub enum PipelineError {
     Network {
         name: String,
         #[source]
-        source: NetworkError,
+        source: Box<NetworkError>,
     },
     #[error("pair {name_a} / {name_b}: coarse matching: {source}")]
     Coarse {
@@ -134,7 +134,7 @@ pub enum PipelineError {
         name_a: String,
         name_b: String,
         #[source]
-        source: NetworkError,
+        source: Box<NetworkError>,
     },
     #[error("image {name}: feature cache: {message}")]
     Cache { name: String, message: String },
@@ -322,7 +322,7 @@ pub fn compute_features(
         .dense_features(&canvas)
         .map_err(|source| PipelineError::Network {
             name: name.to_owned(),
-            source,
+            source: Box::new(source),
         })?;
     Ok(ImageFeatures {
         original: [prepared.original_width, prepared.original_height],
@@ -377,6 +377,12 @@ pub struct ExtractorCounts {
     pub decodes: usize,
 }
 
+/// Feature maps in memory and their insertion order.
+type MemoryCache = (
+    HashMap<FeatureKey, Arc<ImageFeatures>>,
+    VecDeque<FeatureKey>,
+);
+
 /// Features on demand: memory, then the persistent cache, then the network.
 ///
 /// Memory holds at most `memory_entries` feature maps (oldest dropped first); the
@@ -385,10 +391,7 @@ pub struct Extractor<'a> {
     net: &'a XFeat,
     images: Vec<ImageSource>,
     cache: Option<&'a dyn FeatureCache>,
-    memory: Mutex<(
-        HashMap<FeatureKey, Arc<ImageFeatures>>,
-        VecDeque<FeatureKey>,
-    )>,
+    memory: Mutex<MemoryCache>,
     memory_entries: usize,
     counts: Mutex<ExtractorCounts>,
 }
@@ -614,7 +617,7 @@ pub fn match_pair(
     let head_error = |source| PipelineError::FineHead {
         name_a: name_a.clone(),
         name_b: name_b.clone(),
-        source,
+        source: Box::new(source),
     };
     let (logits_ab, logits_ba) = if n == 0 {
         (Vec::new(), Vec::new())
