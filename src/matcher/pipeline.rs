@@ -9,9 +9,14 @@
 //! ([`Rotation`]), the backbone runs on each rotated copy, and A (never rotated) is
 //! matched against each. The search runs on *scoring* features, the images resized to
 //! [`PipelineOptions::scoring_image_size`] (default half of `max_image_size`, at least
-//! 256 px): each scoring copy costs about a quarter of a full backbone run and each
-//! scoring coarse match about a sixteenth of a full one, so the eight scores together
-//! cost about two backbone runs per image and half a full coarse match per pair. The
+//! 256 px): a scoring copy has about a quarter of the pixels of a full one (45° copies
+//! sit on a canvas about twice the image's area) and a scoring coarse match about a
+//! sixteenth of the similarities. Measured on Herz-Jesus-P8 (8 images, 28 pairs,
+//! `--max_image_size 1024`, this 2-core machine shared with other work): matching took
+//! 19.4 s without the search, 64.5 s with it at the default scoring size 512 and
+//! 40.3 s at 256, with the same orientation (0°) chosen for every pair and so the same
+//! matches; on graf1 against a 135°-rotated graf3 at 640 px, 15 verified matches
+//! without the search and 320 with it. The
 //! orientation with the most coarse mutual matches wins (ties: the smallest `k`); only
 //! for it is the full-resolution rotated copy computed (cached per image and `k`) and
 //! the full match run. Rotating the image rather than the feature map keeps the
