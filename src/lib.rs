@@ -12,6 +12,8 @@ pub mod cli;
 pub mod colmap;
 pub mod eval;
 pub mod geometry;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod matcher;
 pub mod synthetic;
 pub mod util;

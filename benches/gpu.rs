@@ -1,0 +1,204 @@
+//! Pairs per second, GPU and CPU, in one run.
+//!
+//!     cargo bench --features gpu --bench gpu                      # 1440x1056, 1 rep
+//!     cargo bench --features gpu --bench gpu -- --size 1024x768 --reps 3
+//!
+//! One pair = both images' backbone forward (descriptors), coarse matching of every
+//! cell against every cell, and the fine head in both directions on the coarse matches
+//! — what `tiepoint match` does for a pair whose features are not cached yet. The
+//! matching-only rate (features cached, as for an image's later pairs) is printed too.
+//! Inputs: two overlapping views of one seeded synthetic texture at the network size
+//! (default 1440x1056, a 4:3 photo at the paper's 1440 px). Prints the adapter; on a
+//! machine without a GPU that is Mesa's software Vulkan (lavapipe), which runs on the
+//! CPU cores and says nothing of GPU speed. Weights are found as the binary finds them.
+use std::time::Instant;
+
+use tiepoint::gpu::{self, GpuBackbone, GpuContext, GpuFineHead};
+use tiepoint::matcher::coarse::{self, CoarseMatch, CoarseOptions};
+use tiepoint::matcher::network::{StateDict, XFeat, DESC_DIM};
+use tiepoint::matcher::preprocess::GrayImage32;
+use tiepoint::matcher::weights_path::resolve_weights;
+use tiepoint::util::rng::Rng;
+
+/// Value noise (bilinear between random lattice values, three octaves), 0..1.
+fn texture(width: usize, height: usize, seed: u64) -> Vec<f32> {
+    let mut rng = Rng::new(seed);
+    let mut out = vec![0.0f32; width * height];
+    for (octave, cell) in [(0, 48usize), (1, 12), (2, 4)] {
+        let (gw, gh) = (width / cell + 2, height / cell + 2);
+        let lattice: Vec<f32> = (0..gw * gh).map(|_| rng.uniform() as f32).collect();
+        let amp = 0.5f32.powi(octave);
+        for y in 0..height {
+            let (fy, ty) = ((y / cell), (y % cell) as f32 / cell as f32);
+            for x in 0..width {
+                let (fx, tx) = ((x / cell), (x % cell) as f32 / cell as f32);
+                let v00 = lattice[fy * gw + fx];
+                let v01 = lattice[fy * gw + fx + 1];
+                let v10 = lattice[(fy + 1) * gw + fx];
+                let v11 = lattice[(fy + 1) * gw + fx + 1];
+                let v =
+                    (v00 * (1.0 - tx) + v01 * tx) * (1.0 - ty) + (v10 * (1.0 - tx) + v11 * tx) * ty;
+                out[y * width + x] += amp * v / 1.75;
+            }
+        }
+    }
+    out
+}
+
+fn crop(src: &[f32], src_w: usize, x0: usize, y0: usize, w: usize, h: usize) -> GrayImage32 {
+    let mut data = Vec::with_capacity(w * h);
+    for y in y0..y0 + h {
+        data.extend_from_slice(&src[y * src_w + x0..y * src_w + x0 + w]);
+    }
+    match GrayImage32::new(w as u32, h as u32, data) {
+        Ok(img) => img,
+        Err(e) => panic!("bench image: {e}"),
+    }
+}
+
+fn gather(m: &[CoarseMatch], da: &[f32], db: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let mut fa = Vec::with_capacity(m.len() * DESC_DIM);
+    let mut fb = Vec::with_capacity(m.len() * DESC_DIM);
+    for c in m {
+        fa.extend_from_slice(&da[c.idx_a as usize * DESC_DIM..][..DESC_DIM]);
+        fb.extend_from_slice(&db[c.idx_b as usize * DESC_DIM..][..DESC_DIM]);
+    }
+    (fa, fb)
+}
+
+#[derive(Default, Clone, Copy)]
+struct Times {
+    backbone: f64,
+    coarse: f64,
+    fine: f64,
+    matches: usize,
+}
+
+fn report(label: &str, runs: &[Times]) {
+    let best = |f: fn(&Times) -> f64| runs.iter().map(f).fold(f64::MAX, f64::min);
+    let (bb, co, fi) = (best(|t| t.backbone), best(|t| t.coarse), best(|t| t.fine));
+    let pair = bb + co + fi;
+    println!(
+        "{label}: backbone {:.3} s (2 images), coarse {:.3} s, fine {:.3} s ({} matches) -> {:.4} pairs/s, {:.4} pairs/s with cached features",
+        bb,
+        co,
+        fi,
+        runs[0].matches,
+        1.0 / pair,
+        1.0 / (co + fi)
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let mut size = (1440usize, 1056usize);
+    let mut reps = 1usize;
+    let mut i = 1;
+    while i < args.len() {
+        match args[i].as_str() {
+            "--size" if i + 1 < args.len() => {
+                let (w, h) = args[i + 1].split_once('x').expect("--size WxH");
+                size = (w.parse().expect("width"), h.parse().expect("height"));
+                i += 1;
+            }
+            "--reps" if i + 1 < args.len() => {
+                reps = args[i + 1].parse().expect("--reps N");
+                i += 1;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join("tiepoint-xdg-runtime");
+        let _ = std::fs::create_dir_all(&dir);
+        std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    }
+    let path = resolve_weights(None).unwrap_or_else(|e| panic!("{e}"));
+    let sd = StateDict::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    let cpu_net = XFeat::from_state_dict(&sd).unwrap_or_else(|e| panic!("{e}"));
+    let ctx = GpuContext::new().unwrap_or_else(|e| panic!("{e}"));
+    println!("adapter: {}", ctx.adapter());
+    println!("CPU: {} rayon threads", rayon::current_num_threads());
+    let gpu_net = GpuBackbone::from_state_dict(&ctx, &sd).unwrap_or_else(|e| panic!("{e}"));
+    let head = GpuFineHead::from_state_dict(&ctx, &sd).unwrap_or_else(|e| panic!("{e}"));
+    let (w, h) = size;
+    let big = texture(w + 64, h + 64, 9);
+    let ia = crop(&big, w + 64, 16, 16, w, h);
+    let ib = crop(&big, w + 64, 40, 32, w, h);
+    println!(
+        "network input {w}x{h}, {} cells per image, {reps} rep(s), best of reps",
+        (w / 8) * (h / 8)
+    );
+    let opts = CoarseOptions::default();
+
+    // Warm-up: compiles the GPU pipelines' driver code.
+    let _ = gpu_net.descriptors(&ctx, &crop(&big, w + 64, 0, 0, 64, 64));
+
+    let mut gpu_runs = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        let da = gpu_net
+            .descriptors(&ctx, &ia)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let db = gpu_net
+            .descriptors(&ctx, &ib)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let backbone = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let m = gpu::match_coarse(&ctx, &da.desc, &db.desc, DESC_DIM, &opts)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let coarse_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let (fa, fb) = gather(&m, &da.desc, &db.desc);
+        let _ab = head
+            .logits(&ctx, &fa, &fb, m.len())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let _ba = head
+            .logits(&ctx, &fb, &fa, m.len())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let fine = t.elapsed().as_secs_f64();
+        gpu_runs.push(Times {
+            backbone,
+            coarse: coarse_s,
+            fine,
+            matches: m.len(),
+        });
+    }
+    report(&format!("GPU ({})", ctx.adapter().name), &gpu_runs);
+
+    let mut cpu_runs = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        let da = cpu_net
+            .dense_features(&ia)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let db = cpu_net
+            .dense_features(&ib)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let backbone = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let m = coarse::match_coarse(&da.desc, &db.desc, DESC_DIM, &opts)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let coarse_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let (fa, fb) = gather(&m, &da.desc, &db.desc);
+        let _ab = cpu_net
+            .fine_logits(&fa, &fb, m.len())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let _ba = cpu_net
+            .fine_logits(&fb, &fa, m.len())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let fine = t.elapsed().as_secs_f64();
+        cpu_runs.push(Times {
+            backbone,
+            coarse: coarse_s,
+            fine,
+            matches: m.len(),
+        });
+    }
+    report(
+        "CPU (dense_features includes the heatmap and keypoint heads)",
+        &cpu_runs,
+    );
+}

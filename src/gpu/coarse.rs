@@ -1,0 +1,220 @@
+//! Coarse dual-softmax + mutual-nearest-neighbour matching on the GPU.
+//!
+//! Same definition as `matcher::coarse` (read its module docs): `S = <a, b> / τ` on
+//! optionally L2-normalised descriptors, `ln P = 2S − lse_row − lse_col`, mutual argmax
+//! of `P`, kept when `P ≥ θc`, lowest index on ties, sorted by `idx_a`.
+//!
+//! Decided:
+//! - Preparation (checks, normalisation in f64, the `1/τ` scale folded into A) is done
+//!   on the CPU exactly as the CPU path does it.
+//! - Four streamed GPU passes (`coarse.wgsl`): row log-sum-exp (A against B), column
+//!   log-sum-exp (B against A), row argmax of `S − lse_col/2`, column argmax of
+//!   `S − lse_row/2`. Each workgroup keeps 64 rows in registers and streams the other
+//!   set through 64-row workgroup-memory tiles; GPU memory is O((N + M)·d), the N×M
+//!   matrix is never stored. The log-sum-exp is an online maximum in f32.
+//! - The mutual check and `P` (f64 dot product, the GPU's normalisers widened to f64)
+//!   run on the CPU.
+//!
+//! Assumed: 64-d descriptors (XFeat's); other dimensions are refused.
+use super::context::{dispatch, GpuContext, WORKGROUP};
+use super::GpuError;
+use crate::matcher::coarse::{
+    CoarseError, CoarseMatch, CoarseOptions, DescriptorSet, LogNormalizers, MAX_ABS_SIMILARITY,
+};
+use crate::matcher::network::DESC_DIM;
+
+/// Checks, optionally normalises and scales one descriptor set (as the CPU path).
+fn prepare(
+    set: DescriptorSet,
+    desc: &[f32],
+    normalize: bool,
+    scale: f32,
+) -> Result<(Vec<f32>, f64), CoarseError> {
+    let dim = DESC_DIM;
+    if desc.len() % dim != 0 {
+        return Err(CoarseError::RaggedDescriptors {
+            set,
+            len: desc.len(),
+            dim,
+        });
+    }
+    let rows = desc.len() / dim;
+    if rows > u32::MAX as usize {
+        return Err(CoarseError::TooManyRows { set, rows });
+    }
+    let mut data = desc.to_vec();
+    let mut max_norm = 0.0f64;
+    for (row, chunk) in data.chunks_exact_mut(dim).enumerate() {
+        if chunk.iter().any(|v| !v.is_finite()) {
+            return Err(CoarseError::NonFinite { set, row });
+        }
+        let norm = chunk
+            .iter()
+            .map(|&v| f64::from(v) * f64::from(v))
+            .sum::<f64>()
+            .sqrt();
+        let factor = if normalize && norm > 0.0 {
+            f64::from(scale) / norm
+        } else {
+            f64::from(scale)
+        };
+        for v in chunk.iter_mut() {
+            *v = (f64::from(*v) * factor) as f32;
+        }
+        let out_norm = if normalize && norm > 0.0 {
+            f64::from(scale)
+        } else {
+            norm * f64::from(scale)
+        };
+        max_norm = max_norm.max(out_norm);
+    }
+    Ok((data, max_norm))
+}
+
+struct Prepared {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    n: usize,
+    m: usize,
+}
+
+fn prepare_pair(
+    desc_a: &[f32],
+    desc_b: &[f32],
+    dim: usize,
+    options: &CoarseOptions,
+) -> Result<Prepared, GpuError> {
+    options.check()?;
+    if dim != DESC_DIM {
+        return Err(GpuError::Dimension(dim));
+    }
+    let inv_tau = 1.0 / options.temperature;
+    let (a, norm_a) = prepare(DescriptorSet::A, desc_a, options.normalize, inv_tau)?;
+    let (b, norm_b) = prepare(DescriptorSet::B, desc_b, options.normalize, 1.0)?;
+    let bound = norm_a * norm_b;
+    if !(bound <= f64::from(MAX_ABS_SIMILARITY)) {
+        return Err(CoarseError::SimilarityOverflow { bound }.into());
+    }
+    let (n, m) = (a.len() / DESC_DIM, b.len() / DESC_DIM);
+    Ok(Prepared { a, b, n, m })
+}
+
+/// Workgroups for `rows` rows (64 per workgroup) as a 2-D grid.
+fn row_groups(rows: usize) -> (u32, u32) {
+    let groups = rows.div_ceil(WORKGROUP as usize).max(1) as u32;
+    let gx = groups.min(65_535);
+    (gx, groups.div_ceil(gx))
+}
+
+struct Uploaded {
+    a: wgpu::Buffer,
+    b: wgpu::Buffer,
+}
+
+fn upload(ctx: &GpuContext, p: &Prepared) -> Result<Uploaded, GpuError> {
+    ctx.check_size("descriptor set A", (p.a.len() * 4) as u64)?;
+    ctx.check_size("descriptor set B", (p.b.len() * 4) as u64)?;
+    Ok(Uploaded {
+        a: ctx.upload_f32("coarse A", &p.a),
+        b: ctx.upload_f32("coarse B", &p.b),
+    })
+}
+
+fn lse_pass(
+    ctx: &GpuContext,
+    xs: &wgpu::Buffer,
+    n: usize,
+    ys: &wgpu::Buffer,
+    m: usize,
+) -> Result<Vec<f32>, GpuError> {
+    let out = ctx.storage("lse", n);
+    let params = ctx.uniform(&[n as u32, m as u32]);
+    let pl = &ctx.pipelines.lse;
+    let bind = ctx.bind(pl, &[(0, &params), (1, xs), (2, ys), (4, &out)]);
+    let mut enc = ctx.encoder();
+    dispatch(&mut enc, pl, &bind, row_groups(n));
+    ctx.read_back::<f32>(enc, &out, n)
+}
+
+fn argmax_pass(
+    ctx: &GpuContext,
+    xs: &wgpu::Buffer,
+    n: usize,
+    ys: &wgpu::Buffer,
+    m: usize,
+    half_y: &[f32],
+) -> Result<Vec<u32>, GpuError> {
+    let out = ctx.storage("argmax", n);
+    let halves = ctx.upload_f32("half lse", half_y);
+    let params = ctx.uniform(&[n as u32, m as u32]);
+    let pl = &ctx.pipelines.argmax;
+    let bind = ctx.bind(
+        pl,
+        &[(0, &params), (1, xs), (2, ys), (3, &halves), (5, &out)],
+    );
+    let mut enc = ctx.encoder();
+    dispatch(&mut enc, pl, &bind, row_groups(n));
+    ctx.read_back::<u32>(enc, &out, n)
+}
+
+/// Row and column log-sum-exp of `S` computed on the GPU (f32, widened).
+pub fn log_normalizers(
+    ctx: &GpuContext,
+    desc_a: &[f32],
+    desc_b: &[f32],
+    dim: usize,
+    options: &CoarseOptions,
+) -> Result<LogNormalizers, GpuError> {
+    let p = prepare_pair(desc_a, desc_b, dim, options)?;
+    let up = upload(ctx, &p)?;
+    let lse_row = lse_pass(ctx, &up.a, p.n, &up.b, p.m)?;
+    let lse_col = lse_pass(ctx, &up.b, p.m, &up.a, p.n)?;
+    Ok(LogNormalizers {
+        lse_row: lse_row.iter().map(|&v| f64::from(v)).collect(),
+        lse_col: lse_col.iter().map(|&v| f64::from(v)).collect(),
+    })
+}
+
+/// The coarse matches of `desc_a` (N × `dim`) against `desc_b` (M × `dim`), as
+/// `matcher::coarse::match_coarse` defines them.
+pub fn match_coarse(
+    ctx: &GpuContext,
+    desc_a: &[f32],
+    desc_b: &[f32],
+    dim: usize,
+    options: &CoarseOptions,
+) -> Result<Vec<CoarseMatch>, GpuError> {
+    let p = prepare_pair(desc_a, desc_b, dim, options)?;
+    if p.n == 0 || p.m == 0 {
+        return Ok(Vec::new());
+    }
+    let up = upload(ctx, &p)?;
+    let lse_row = lse_pass(ctx, &up.a, p.n, &up.b, p.m)?;
+    let lse_col = lse_pass(ctx, &up.b, p.m, &up.a, p.n)?;
+    let half_row: Vec<f32> = lse_row.iter().map(|v| 0.5 * v).collect();
+    let half_col: Vec<f32> = lse_col.iter().map(|v| 0.5 * v).collect();
+    let row_best = argmax_pass(ctx, &up.a, p.n, &up.b, p.m, &half_col)?;
+    let col_best = argmax_pass(ctx, &up.b, p.m, &up.a, p.n, &half_row)?;
+    let mut matches = Vec::new();
+    for (i, &j) in row_best.iter().enumerate() {
+        let j = j as usize;
+        if j >= p.m || col_best[j] as usize != i {
+            continue;
+        }
+        let s: f64 = p.a[i * DESC_DIM..(i + 1) * DESC_DIM]
+            .iter()
+            .zip(&p.b[j * DESC_DIM..(j + 1) * DESC_DIM])
+            .map(|(&x, &y)| f64::from(x) * f64::from(y))
+            .sum();
+        let log_p = 2.0 * s - f64::from(lse_row[i]) - f64::from(lse_col[j]);
+        let prob = log_p.exp().min(1.0);
+        if prob >= f64::from(options.threshold) {
+            matches.push(CoarseMatch {
+                idx_a: i as u32,
+                idx_b: j as u32,
+                confidence: prob as f32,
+            });
+        }
+    }
+    Ok(matches)
+}

@@ -1,0 +1,131 @@
+//! The matcher on a GPU through wgpu (Vulkan, Metal, DX12), behind the `gpu` feature.
+//!
+//! The CPU path (`crate::matcher`) is the reference and the fallback; this module runs
+//! the same arithmetic in WGSL compute kernels:
+//! - [`conv`]: XFeat's dense-descriptor forward (every convolution with its folded batch
+//!   norm and ReLU, the 4×4 average pool of `skip1`, the residual add, the bilinear
+//!   fusion upsampling) on the GPU. The input's instance norm (one mean and variance
+//!   per image, accumulated in f64) is computed on the CPU before upload. The heatmap and
+//!   keypoint heads are not run: the matcher uses only the descriptors.
+//! - [`coarse`]: the dual softmax + mutual nearest neighbour, streamed through
+//!   workgroup-memory tiles; the N×M similarity matrix never exists. Row and column
+//!   log-sum-exp and argmax run on the GPU, the mutual check and the final `P` (f64) on
+//!   the CPU.
+//! - [`fine`]: the fine head's MLP as tiled matrix products.
+//!
+//! [`Device`] is the user's choice (`cpu`, `gpu`, `auto`); [`select`] resolves it to a
+//! [`Backend`]: `gpu` fails when no adapter exists, `auto` falls back to the CPU and says
+//! so. Agreement with the CPU path (within 1e-3 relative; coarse match sets identical
+//! but for ties) is checked by `tests/gpu_*.rs`, on software Vulkan (Mesa lavapipe)
+//! where no GPU exists.
+pub mod coarse;
+mod context;
+pub mod conv;
+pub mod fine;
+
+pub use coarse::match_coarse;
+pub use context::{AdapterDescription, GpuContext};
+pub use conv::{GpuBackbone, GpuDescriptors};
+pub use fine::GpuFineHead;
+
+use crate::matcher::coarse::CoarseError;
+use crate::matcher::network::WeightsError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error("no GPU adapter found (Vulkan, Metal or DX12): {0}")]
+    NoAdapter(String),
+    #[error("adapter {adapter}: the device could not be opened: {reason}")]
+    RequestDevice { adapter: String, reason: String },
+    #[error("GPU device error: {0}")]
+    Device(String),
+    #[error("{what} needs {bytes} bytes in one GPU buffer; this device allows {limit}")]
+    TooLarge {
+        what: &'static str,
+        bytes: u64,
+        limit: u64,
+    },
+    #[error("network input is {width}x{height}: both sides must be positive multiples of 32")]
+    InputSize { width: u32, height: u32 },
+    #[error("the GPU coarse matcher takes 64-d descriptors, got dimension {0}")]
+    Dimension(usize),
+    #[error(
+        "fine head: descriptor buffers hold {len_a} and {len_b} values, expected {n} x 64 each"
+    )]
+    FineInput {
+        len_a: usize,
+        len_b: usize,
+        n: usize,
+    },
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    #[error(transparent)]
+    Coarse(#[from] CoarseError),
+}
+
+/// Where the matcher runs, as the user asks for it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Device {
+    Cpu,
+    Gpu,
+    /// The GPU when an adapter exists, else the CPU.
+    #[default]
+    Auto,
+}
+
+impl std::str::FromStr for Device {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Device, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "cpu" => Ok(Device::Cpu),
+            "gpu" => Ok(Device::Gpu),
+            "auto" => Ok(Device::Auto),
+            other => Err(format!(
+                "unknown device {other:?}: expected cpu, gpu or auto"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Device::Cpu => "cpu",
+            Device::Gpu => "gpu",
+            Device::Auto => "auto",
+        })
+    }
+}
+
+/// The resolved backend.
+#[derive(Debug)]
+pub enum Backend {
+    Cpu,
+    Gpu(GpuContext),
+}
+
+impl Backend {
+    /// One line naming what runs the matcher (the adapter for a GPU).
+    pub fn describe(&self) -> String {
+        match self {
+            Backend::Cpu => "CPU".to_owned(),
+            Backend::Gpu(ctx) => format!("GPU: {}", ctx.adapter()),
+        }
+    }
+}
+
+/// Resolves `device`: `Cpu` → CPU; `Gpu` → the adapter or an error; `Auto` → the
+/// adapter when one opens, else the CPU (the reason is in the returned note).
+pub fn select(device: Device) -> Result<(Backend, Option<String>), GpuError> {
+    match device {
+        Device::Cpu => Ok((Backend::Cpu, None)),
+        Device::Gpu => Ok((Backend::Gpu(GpuContext::new()?), None)),
+        Device::Auto => match GpuContext::new() {
+            Ok(ctx) => Ok((Backend::Gpu(ctx), None)),
+            Err(e) => Ok((
+                Backend::Cpu,
+                Some(format!("no GPU, running on the CPU: {e}")),
+            )),
+        },
+    }
+}
