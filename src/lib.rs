@@ -13,6 +13,8 @@ pub mod cli;
 pub mod colmap;
 pub mod eval;
 pub mod geometry;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod matcher;
 pub mod refine;
 pub mod synthetic;
