@@ -377,3 +377,47 @@ fn writer_killed_mid_batch_leaves_whole_batches_and_no_stale_lock() {
         "no kill landed after a commit: {counts:?}"
     );
 }
+
+#[test]
+fn regression_concurrent_open_or_create_races_on_table_creation() {
+    // Found by two `tiepoint match` runs started together on a new database: the
+    // second saw the file the first had just claimed, still without tables, tried to
+    // create them too and failed with "table cameras already exists".
+    let mut locked = 0;
+    for round in 0..20 {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("new.db");
+        let barrier = Arc::new(Barrier::new(4));
+        let handles: Vec<_> = (0..4)
+            .map(|_| {
+                let path = path.clone();
+                let barrier = barrier.clone();
+                std::thread::spawn(move || {
+                    barrier.wait();
+                    Database::open_or_create(&path)
+                        .map(|_| ())
+                        .map_err(|e| e.to_string())
+                })
+            })
+            .collect();
+        // Each opener succeeds, or (when SQLite refuses to wait during the switch to
+        // WAL of a brand-new file) stops with the lock error naming the file; never
+        // "table already exists" or "already exists".
+        let mut ok = 0;
+        for h in handles {
+            match h.join().unwrap() {
+                Ok(()) => ok += 1,
+                Err(e) => assert!(
+                    e.contains("is locked") && e.contains(path.to_str().unwrap()),
+                    "round {round}: {e}"
+                ),
+            }
+        }
+        assert!(ok >= 1, "round {round}: no opener succeeded");
+        locked += 4 - ok;
+        assert_integrity_ok(&path);
+        let db = Database::open(&path).unwrap();
+        assert!(db.images().unwrap().is_empty());
+    }
+    eprintln!("openers stopped by the lock over 20 rounds of 4: {locked}");
+}

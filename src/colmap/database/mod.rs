@@ -148,7 +148,13 @@ impl Database {
                 path,
                 busy_timeout: options.busy_timeout,
             };
-            init_new(&conn, &ctx)?;
+            if let Err(e) = init_new(&conn, &ctx) {
+                // A concurrent `open_or_create` may have initialised the file this
+                // call claimed (creation is one transaction): then use its tables.
+                if schema::table_names(&conn, &ctx)?.is_empty() {
+                    return Err(e);
+                }
+            }
             Self::from_connection(conn, path, options)
         })();
         if result.is_err() {
@@ -201,7 +207,11 @@ impl Database {
     pub fn open_or_create_with(path: impl AsRef<Path>, options: &OpenOptions) -> Result<Self> {
         let path = path.as_ref();
         if !path.exists() {
-            return Self::create_with(path, options);
+            match Self::create_with(path, options) {
+                // Another process created it between the check and the claim.
+                Err(DatabaseError::AlreadyExists { .. }) => {}
+                other => return other,
+            }
         }
         let conn = connect(path, OpenFlags::SQLITE_OPEN_READ_WRITE, options)?;
         let ctx = Ctx {
@@ -209,7 +219,13 @@ impl Database {
             busy_timeout: options.busy_timeout,
         };
         if schema::table_names(&conn, &ctx)?.is_empty() {
-            init_new(&conn, &ctx)?;
+            if let Err(e) = init_new(&conn, &ctx) {
+                // Another process that claimed the path first may have created the
+                // tables meanwhile (its creation is one transaction): then use them.
+                if schema::table_names(&conn, &ctx)?.is_empty() {
+                    return Err(e);
+                }
+            }
         }
         Self::from_connection(conn, path, options)
     }
