@@ -216,6 +216,17 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
 
     // Database, cameras, images.
     let mut db = Database::open_or_create(&args.database_path)?;
+    // Images the database holds whose files are not in the folder are named.
+    for image in db.images()? {
+        if names.binary_search(&image.name).is_err() {
+            eprintln!(
+                "skipped image {}: in the database but not in {}",
+                image.name,
+                args.image_path.display()
+            );
+            partial = true;
+        }
+    }
     let mut registered: Vec<Registered> = Vec::new();
     {
         let mut shared_camera: Option<(u32, [u32; 2])> = None;
@@ -370,7 +381,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
                     continue;
                 }
                 Ok(_) => {}
-                Err(e) => progress.println(format!("recomputing: {e}")),
+                Err(e) => progress.suspend(|| eprintln!("recomputing: {e}")),
             }
         }
         progress.set_message(format!("{} / {}", ri.name, rj.name));
@@ -384,7 +395,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
                 } else {
                     i
                 };
-                progress.println(format!("skipped image {}: {}", registered[bad].name, msg));
+                progress.suspend(|| eprintln!("skipped image {}: {}", registered[bad].name, msg));
                 failed_images.insert(bad, msg);
                 partial = true;
                 continue;
