@@ -201,4 +201,38 @@ fn main() {
         "CPU (dense_features includes the heatmap and keypoint heads)",
         &cpu_runs,
     );
+
+    // Agreement at this size (the tests check it at 256x192).
+    let ga = gpu_net
+        .descriptors(&ctx, &ia)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let ca = cpu_net
+        .dense_features(&ia)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let cb = cpu_net
+        .dense_features(&ib)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let scale = ca.desc.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let worst = ga
+        .desc
+        .iter()
+        .zip(&ca.desc)
+        .fold(0.0f32, |m, (g, c)| m.max((g - c).abs()));
+    println!(
+        "agreement: descriptors max |gpu - cpu| / max |cpu| = {:.3e}",
+        worst / scale
+    );
+    let mc =
+        coarse::match_coarse(&ca.desc, &cb.desc, DESC_DIM, &opts).unwrap_or_else(|e| panic!("{e}"));
+    let mg = gpu::match_coarse(&ctx, &ca.desc, &cb.desc, DESC_DIM, &opts)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let same = mg
+        .iter()
+        .filter(|g| mc.iter().any(|c| c.idx_a == g.idx_a && c.idx_b == g.idx_b))
+        .count();
+    println!(
+        "agreement: coarse on the CPU's descriptors: {} CPU, {} GPU, {same} in both",
+        mc.len(),
+        mg.len()
+    );
 }

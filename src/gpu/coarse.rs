@@ -9,11 +9,18 @@
 //!   on the CPU exactly as the CPU path does it.
 //! - Four streamed GPU passes (`coarse.wgsl`): row log-sum-exp (A against B), column
 //!   log-sum-exp (B against A), row argmax of `S − lse_col/2`, column argmax of
-//!   `S − lse_row/2`. Each workgroup keeps 64 rows in registers and streams the other
-//!   set through 64-row workgroup-memory tiles; GPU memory is O((N + M)·d), the N×M
-//!   matrix is never stored. The log-sum-exp is an online maximum in f32.
-//! - The mutual check and `P` (f64 dot product, the GPU's normalisers widened to f64)
-//!   run on the CPU.
+//!   `S − lse_row/2`. Workgroup `(x, y)` keeps 64 rows in registers and streams chunk
+//!   `y` ([`COLUMN_CHUNK`] rows) of the other set through 64-row workgroup-memory
+//!   tiles, giving per-chunk partials (online maximum and sum in f32, or the chunk's
+//!   winner) that the CPU merges (f64 log-sum-exp; argmax in chunk order, so the
+//!   lowest index wins ties). GPU memory is O((N + M)·d + N·M/256); the N×M matrix is
+//!   never stored.
+//! - Measured on Mesa lavapipe: one invocation walking all M columns (no chunks)
+//!   returned row sums that lacked part of the columns once M exceeded about 1,000
+//!   (log-sum-exp short by up to 19 at M = 4,800, deterministic), while the same kernel
+//!   on 768 columns agreed with the CPU; with 256-column chunks it agrees at 4,800.
+//! - The mutual check and `P` (f64 dot product, the merged f64 normalisers) run on the
+//!   CPU.
 //!
 //! Assumed: 64-d descriptors (XFeat's); other dimensions are refused.
 use super::context::{dispatch, GpuContext, WORKGROUP};
@@ -99,12 +106,8 @@ fn prepare_pair(
     Ok(Prepared { a, b, n, m })
 }
 
-/// Workgroups for `rows` rows (64 per workgroup) as a 2-D grid.
-fn row_groups(rows: usize) -> (u32, u32) {
-    let groups = rows.div_ceil(WORKGROUP as usize).max(1) as u32;
-    let gx = groups.min(65_535);
-    (gx, groups.div_ceil(gx))
-}
+/// Columns (rows of Y) per workgroup in the y direction of the grid.
+pub const COLUMN_CHUNK: usize = 256;
 
 struct Uploaded {
     a: wgpu::Buffer,
@@ -120,22 +123,58 @@ fn upload(ctx: &GpuContext, p: &Prepared) -> Result<Uploaded, GpuError> {
     })
 }
 
+/// The `(x, y)` grid: 64 rows per workgroup along x, one column chunk along y.
+fn grid_for(ctx: &GpuContext, n: usize, m: usize) -> Result<((u32, u32), usize), GpuError> {
+    let gx = n.div_ceil(WORKGROUP as usize).max(1);
+    let chunks = m.div_ceil(COLUMN_CHUNK).max(1);
+    if gx > 65_535 || chunks > 65_535 {
+        return Err(GpuError::TooLarge {
+            what: "the coarse grid",
+            bytes: (n * m * 4) as u64,
+            limit: 0,
+        });
+    }
+    ctx.check_size("the coarse partial results", (chunks * n * 4) as u64)?;
+    Ok(((gx as u32, chunks as u32), chunks))
+}
+
+/// `ln Σ_j exp S(i, j)` for every row of X: per-chunk (max, sum) on the GPU, merged
+/// here in f64.
 fn lse_pass(
     ctx: &GpuContext,
     xs: &wgpu::Buffer,
     n: usize,
     ys: &wgpu::Buffer,
     m: usize,
-) -> Result<Vec<f32>, GpuError> {
-    let out = ctx.storage("lse", n);
-    let params = ctx.uniform(&[n as u32, m as u32]);
+) -> Result<Vec<f64>, GpuError> {
+    let (groups, chunks) = grid_for(ctx, n, m)?;
+    let out_max = ctx.storage("lse max", chunks * n);
+    let out_sum = ctx.storage("lse sum", chunks * n);
+    let params = ctx.uniform(&[n as u32, m as u32, COLUMN_CHUNK as u32]);
     let pl = &ctx.pipelines.lse;
-    let bind = ctx.bind(pl, &[(0, &params), (1, xs), (2, ys), (4, &out)]);
+    let bind = ctx.bind(
+        pl,
+        &[(0, &params), (1, xs), (2, ys), (4, &out_max), (6, &out_sum)],
+    );
     let mut enc = ctx.encoder();
-    dispatch(&mut enc, pl, &bind, row_groups(n));
-    ctx.read_back::<f32>(enc, &out, n)
+    dispatch(&mut enc, pl, &bind, groups);
+    let maxes = ctx.read_back::<f32>(enc, &out_max, chunks * n)?;
+    let sums = ctx.read_back::<f32>(ctx.encoder(), &out_sum, chunks * n)?;
+    Ok((0..n)
+        .map(|i| {
+            let top = (0..chunks)
+                .map(|c| f64::from(maxes[c * n + i]))
+                .fold(f64::NEG_INFINITY, f64::max);
+            let total: f64 = (0..chunks)
+                .map(|c| f64::from(sums[c * n + i]) * (f64::from(maxes[c * n + i]) - top).exp())
+                .sum();
+            top + total.ln()
+        })
+        .collect())
 }
 
+/// `argmax_j (S(i, j) − half_y[j])` for every row of X (lowest `j` on ties): per-chunk
+/// winners on the GPU, merged here in chunk order.
 fn argmax_pass(
     ctx: &GpuContext,
     xs: &wgpu::Buffer,
@@ -144,17 +183,38 @@ fn argmax_pass(
     m: usize,
     half_y: &[f32],
 ) -> Result<Vec<u32>, GpuError> {
-    let out = ctx.storage("argmax", n);
+    let (groups, chunks) = grid_for(ctx, n, m)?;
+    let out_val = ctx.storage("argmax value", chunks * n);
+    let out_idx = ctx.storage("argmax index", chunks * n);
     let halves = ctx.upload_f32("half lse", half_y);
-    let params = ctx.uniform(&[n as u32, m as u32]);
+    let params = ctx.uniform(&[n as u32, m as u32, COLUMN_CHUNK as u32]);
     let pl = &ctx.pipelines.argmax;
     let bind = ctx.bind(
         pl,
-        &[(0, &params), (1, xs), (2, ys), (3, &halves), (5, &out)],
+        &[
+            (0, &params),
+            (1, xs),
+            (2, ys),
+            (3, &halves),
+            (4, &out_val),
+            (5, &out_idx),
+        ],
     );
     let mut enc = ctx.encoder();
-    dispatch(&mut enc, pl, &bind, row_groups(n));
-    ctx.read_back::<u32>(enc, &out, n)
+    dispatch(&mut enc, pl, &bind, groups);
+    let vals = ctx.read_back::<f32>(enc, &out_val, chunks * n)?;
+    let idx = ctx.read_back::<u32>(ctx.encoder(), &out_idx, chunks * n)?;
+    Ok((0..n)
+        .map(|i| {
+            let mut best = (f32::NEG_INFINITY, 0u32);
+            for c in 0..chunks {
+                if vals[c * n + i] > best.0 {
+                    best = (vals[c * n + i], idx[c * n + i]);
+                }
+            }
+            best.1
+        })
+        .collect())
 }
 
 /// Row and column log-sum-exp of `S` computed on the GPU (f32, widened).
@@ -169,10 +229,7 @@ pub fn log_normalizers(
     let up = upload(ctx, &p)?;
     let lse_row = lse_pass(ctx, &up.a, p.n, &up.b, p.m)?;
     let lse_col = lse_pass(ctx, &up.b, p.m, &up.a, p.n)?;
-    Ok(LogNormalizers {
-        lse_row: lse_row.iter().map(|&v| f64::from(v)).collect(),
-        lse_col: lse_col.iter().map(|&v| f64::from(v)).collect(),
-    })
+    Ok(LogNormalizers { lse_row, lse_col })
 }
 
 /// The coarse matches of `desc_a` (N × `dim`) against `desc_b` (M × `dim`), as
@@ -191,8 +248,8 @@ pub fn match_coarse(
     let up = upload(ctx, &p)?;
     let lse_row = lse_pass(ctx, &up.a, p.n, &up.b, p.m)?;
     let lse_col = lse_pass(ctx, &up.b, p.m, &up.a, p.n)?;
-    let half_row: Vec<f32> = lse_row.iter().map(|v| 0.5 * v).collect();
-    let half_col: Vec<f32> = lse_col.iter().map(|v| 0.5 * v).collect();
+    let half_row: Vec<f32> = lse_row.iter().map(|v| (0.5 * v) as f32).collect();
+    let half_col: Vec<f32> = lse_col.iter().map(|v| (0.5 * v) as f32).collect();
     let row_best = argmax_pass(ctx, &up.a, p.n, &up.b, p.m, &half_col)?;
     let col_best = argmax_pass(ctx, &up.b, p.m, &up.a, p.n, &half_row)?;
     let mut matches = Vec::new();
@@ -206,7 +263,7 @@ pub fn match_coarse(
             .zip(&p.b[j * DESC_DIM..(j + 1) * DESC_DIM])
             .map(|(&x, &y)| f64::from(x) * f64::from(y))
             .sum();
-        let log_p = 2.0 * s - f64::from(lse_row[i]) - f64::from(lse_col[j]);
+        let log_p = 2.0 * s - lse_row[i] - lse_col[j];
         let prob = log_p.exp().min(1.0);
         if prob >= f64::from(options.threshold) {
             matches.push(CoarseMatch {
