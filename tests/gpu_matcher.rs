@@ -209,18 +209,18 @@ fn compare_matches(what: &str, a: &[f32], b: &[f32], opts: &CoarseOptions, min_m
     let cs: BTreeSet<_> = cpu.iter().map(key).collect();
     let gs: BTreeSet<_> = gpu_m.iter().map(key).collect();
     let differ: Vec<_> = cs.symmetric_difference(&gs).copied().collect();
-    for &(i, j) in &differ {
-        assert!(
-            borderline(a, b, opts, i as usize, j as usize),
-            "{what}: match ({i}, {j}) is in one set only and is no tie"
-        );
-    }
     assert!(
         differ.len() * 100 <= cpu.len().max(1),
         "{what}: {} of {} differ",
         differ.len(),
         cpu.len()
     );
+    for &(i, j) in &differ {
+        assert!(
+            borderline(a, b, opts, i as usize, j as usize),
+            "{what}: match ({i}, {j}) is in one set only and is no tie"
+        );
+    }
     let gpu_by: std::collections::BTreeMap<_, _> =
         gpu_m.iter().map(|m| (key(m), m.confidence)).collect();
     for m in &cpu {
@@ -238,9 +238,8 @@ fn compare_matches(what: &str, a: &[f32], b: &[f32], opts: &CoarseOptions, min_m
 }
 
 /// Random descriptors where B holds noisy, shuffled copies of part of A.
-fn synthetic_descriptors(seed: u64) -> (Vec<f32>, Vec<f32>) {
+fn synthetic_descriptors(seed: u64, n: usize, m: usize) -> (Vec<f32>, Vec<f32>) {
     let mut rng = Rng::new(seed);
-    let (n, m) = (300, 260);
     let a: Vec<f32> = (0..n * DESC_DIM).map(|_| rng.normal() as f32).collect();
     let mut b = Vec::with_capacity(m * DESC_DIM);
     for r in 0..m {
@@ -285,7 +284,7 @@ fn gpu_backbone_rejects_bad_size() {
 
 #[test]
 fn gpu_coarse_synthetic_matches_cpu() {
-    let (a, b) = synthetic_descriptors(5);
+    let (a, b) = synthetic_descriptors(5, 300, 260);
     let opts = CoarseOptions::default();
     let cpu_n = coarse::log_normalizers(&a, &b, DESC_DIM, &opts).expect("cpu");
     let gpu_n = gpu::coarse::log_normalizers(ctx(), &a, &b, DESC_DIM, &opts).expect("gpu");
@@ -384,4 +383,32 @@ fn device_choice_parses_and_gpu_resolves_to_an_adapter() {
         gpu::select(gpu::Device::Cpu).expect("cpu"),
         (gpu::Backend::Cpu, None)
     ));
+}
+
+/// More columns than one chunk of the GPU kernel and than ~1,000 (where one
+/// invocation walking every column lost columns on lavapipe).
+#[test]
+fn gpu_coarse_many_columns_matches_cpu() {
+    let (a, b) = synthetic_descriptors(9, 1500, 1300);
+    let opts = CoarseOptions::default();
+    let cpu_n = coarse::log_normalizers(&a, &b, DESC_DIM, &opts).expect("cpu");
+    let gpu_n = gpu::coarse::log_normalizers(ctx(), &a, &b, DESC_DIM, &opts).expect("gpu");
+    for (x, y) in gpu_n
+        .lse_row
+        .iter()
+        .chain(&gpu_n.lse_col)
+        .zip(cpu_n.lse_row.iter().chain(&cpu_n.lse_col))
+    {
+        assert!(
+            (x - y).abs() <= REL_TOL * y.abs().max(1.0),
+            "lse: gpu {x} cpu {y}"
+        );
+    }
+    compare_matches(
+        "synthetic 1500 x 1300, normalised τ=0.02",
+        &a,
+        &b,
+        &opts,
+        500,
+    );
 }
