@@ -18,41 +18,9 @@ use std::path::Path;
 use super::context::{dispatch, grid, GpuContext};
 use super::GpuError;
 use crate::matcher::network::layers::{instance_norm, Conv2d};
-use crate::matcher::network::{StateDict, WeightsError, DESC_DIM};
+use crate::matcher::network::xfeat::{basic_layer, plain_conv, BLOCKS};
+use crate::matcher::network::{StateDict, DESC_DIM};
 use crate::matcher::preprocess::{GrayImage32, SIDE_MULTIPLE};
-
-/// `(c_in, c_out, kernel, stride, padding)` of each `BasicLayer`, by block
-/// (`block1` … `block5`, `block_fusion`).
-const BLOCKS: [(&str, &[(usize, usize, usize, usize, usize)]); 6] = [
-    (
-        "block1",
-        &[
-            (1, 4, 3, 1, 1),
-            (4, 8, 3, 2, 1),
-            (8, 8, 3, 1, 1),
-            (8, 24, 3, 2, 1),
-        ],
-    ),
-    ("block2", &[(24, 24, 3, 1, 1), (24, 24, 3, 1, 1)]),
-    (
-        "block3",
-        &[(24, 64, 3, 2, 1), (64, 64, 3, 1, 1), (64, 64, 1, 1, 0)],
-    ),
-    (
-        "block4",
-        &[(64, 64, 3, 2, 1), (64, 64, 3, 1, 1), (64, 64, 3, 1, 1)],
-    ),
-    (
-        "block5",
-        &[
-            (64, 128, 3, 2, 1),
-            (128, 128, 3, 1, 1),
-            (128, 128, 3, 1, 1),
-            (128, 64, 1, 1, 0),
-        ],
-    ),
-    ("block_fusion", &[(64, 64, 3, 1, 1), (64, 64, 3, 1, 1)]),
-];
 
 struct GpuConv {
     c_in: usize,
@@ -108,39 +76,6 @@ pub struct GpuDescriptors {
 pub struct GpuBackbone {
     skip1: GpuConv,
     blocks: Vec<Vec<GpuConv>>,
-}
-
-fn basic_layer(
-    sd: &StateDict,
-    prefix: &str,
-    (c_in, c_out, k, stride, pad): (usize, usize, usize, usize, usize),
-) -> Result<Conv2d, WeightsError> {
-    let w = sd.get(&format!("{prefix}.layer.0.weight"), &[c_out, c_in, k, k])?;
-    let mean = sd.get(&format!("{prefix}.layer.1.running_mean"), &[c_out])?;
-    let var = sd.get(&format!("{prefix}.layer.1.running_var"), &[c_out])?;
-    let mut conv = Conv2d::from_torch(&w.data, None, c_out, c_in, k, stride, pad, true);
-    conv.fold_batch_norm(&mean.data, &var.data);
-    Ok(conv)
-}
-
-fn plain_conv(
-    sd: &StateDict,
-    prefix: &str,
-    c_in: usize,
-    c_out: usize,
-) -> Result<Conv2d, WeightsError> {
-    let w = sd.get(&format!("{prefix}.weight"), &[c_out, c_in, 1, 1])?;
-    let b = sd.get(&format!("{prefix}.bias"), &[c_out])?;
-    Ok(Conv2d::from_torch(
-        &w.data,
-        Some(&b.data),
-        c_out,
-        c_in,
-        1,
-        1,
-        0,
-        false,
-    ))
 }
 
 impl GpuBackbone {

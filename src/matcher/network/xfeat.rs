@@ -130,7 +130,7 @@ pub struct XFeat {
 }
 
 /// `(c_in, c_out, kernel, stride, padding)` of each `BasicLayer`, by block.
-const BLOCKS: [(&str, &[(usize, usize, usize, usize, usize)]); 6] = [
+pub(crate) const BLOCKS: [(&str, &[(usize, usize, usize, usize, usize)]); 6] = [
     (
         "block1",
         &[
@@ -161,7 +161,7 @@ const BLOCKS: [(&str, &[(usize, usize, usize, usize, usize)]); 6] = [
     ("block_fusion", &[(64, 64, 3, 1, 1), (64, 64, 3, 1, 1)]),
 ];
 
-fn basic_layer(
+pub(crate) fn basic_layer(
     sd: &StateDict,
     prefix: &str,
     (c_in, c_out, k, stride, pad): (usize, usize, usize, usize, usize),
@@ -174,7 +174,7 @@ fn basic_layer(
     Ok(conv)
 }
 
-fn plain_conv(
+pub(crate) fn plain_conv(
     sd: &StateDict,
     prefix: &str,
     c_in: usize,
