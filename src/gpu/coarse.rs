@@ -26,56 +26,20 @@
 use super::context::{dispatch, GpuContext, WORKGROUP};
 use super::GpuError;
 use crate::matcher::coarse::{
-    CoarseError, CoarseMatch, CoarseOptions, DescriptorSet, LogNormalizers, MAX_ABS_SIMILARITY,
+    self, CoarseError, CoarseMatch, CoarseOptions, DescriptorSet, LogNormalizers,
+    MAX_ABS_SIMILARITY,
 };
 use crate::matcher::network::DESC_DIM;
 
-/// Checks, optionally normalises and scales one descriptor set (as the CPU path).
+/// The CPU path's checks, normalisation and scaling, for 64-d descriptors.
 fn prepare(
     set: DescriptorSet,
     desc: &[f32],
     normalize: bool,
     scale: f32,
 ) -> Result<(Vec<f32>, f64), CoarseError> {
-    let dim = DESC_DIM;
-    if desc.len() % dim != 0 {
-        return Err(CoarseError::RaggedDescriptors {
-            set,
-            len: desc.len(),
-            dim,
-        });
-    }
-    let rows = desc.len() / dim;
-    if rows > u32::MAX as usize {
-        return Err(CoarseError::TooManyRows { set, rows });
-    }
-    let mut data = desc.to_vec();
-    let mut max_norm = 0.0f64;
-    for (row, chunk) in data.chunks_exact_mut(dim).enumerate() {
-        if chunk.iter().any(|v| !v.is_finite()) {
-            return Err(CoarseError::NonFinite { set, row });
-        }
-        let norm = chunk
-            .iter()
-            .map(|&v| f64::from(v) * f64::from(v))
-            .sum::<f64>()
-            .sqrt();
-        let factor = if normalize && norm > 0.0 {
-            f64::from(scale) / norm
-        } else {
-            f64::from(scale)
-        };
-        for v in chunk.iter_mut() {
-            *v = (f64::from(*v) * factor) as f32;
-        }
-        let out_norm = if normalize && norm > 0.0 {
-            f64::from(scale)
-        } else {
-            norm * f64::from(scale)
-        };
-        max_norm = max_norm.max(out_norm);
-    }
-    Ok((data, max_norm))
+    let (prepared, max_norm) = coarse::prepare(set, desc, DESC_DIM, normalize, scale)?;
+    Ok((prepared.data, max_norm))
 }
 
 struct Prepared {

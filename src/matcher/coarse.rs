@@ -189,12 +189,14 @@ pub enum CoarseError {
 }
 
 /// Descriptors checked, optionally normalised and scaled, ready for the products.
-struct Prepared {
-    data: Vec<f32>,
+pub(crate) struct Prepared {
+    pub(crate) data: Vec<f32>,
     rows: usize,
 }
 
-fn prepare(
+/// Checks, optionally normalises and scales one descriptor set; also returns the
+/// largest row norm after scaling (for the similarity bound). Shared with the GPU path.
+pub(crate) fn prepare(
     set: DescriptorSet,
     desc: &[f32],
     dim: usize,
