@@ -10,9 +10,9 @@
 //! transaction.
 //!
 //! An image that cannot be read is named on stderr and skipped with its pairs; the
-//! rest is still written and the exit code is 1. With `--verify colmap` the writer's
-//! keypoints and matches are kept, its geometries of those pairs removed, and COLMAP's
-//! `matches_importer` verifies the pairs instead.
+//! rest is still written and the exit code is 1. With `--verify colmap` the writer
+//! writes keypoints and raw matches only (removing those pairs' old geometries in the
+//! same transaction) and COLMAP's `matches_importer` verifies the pairs instead.
 //!
 //! Rerunning: pairs in the match store are read, not recomputed (unless
 //! `--overwrite`). When nothing was computed and the database already holds every
@@ -35,6 +35,7 @@ use crate::matcher::pipeline::{
 };
 use crate::matcher::store::{weights_hash, write_atomically, MatchStore};
 use crate::matcher::weights_path::resolve_weights;
+use crate::tracks::writer::write_raw_matches;
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
 use crate::tracks::{TrackStrategy, VerifyOptions};
 
@@ -110,13 +111,21 @@ pub struct MatchArgs {
     /// In-plane rotation handling.
     #[arg(long = "rotation", value_enum, default_value = "search")]
     pub rotation: RotationArg,
-    /// Longest side of the images the rotation search scores on (default: half of
-    /// --max_image_size, at least 256).
+    /// Longest side of the images the rotation search scores on (default 256, at
+    /// most --max_image_size).
     #[arg(
         long = "rotation_scoring_size",
         visible_alias = "rotation-scoring-size"
     )]
     pub rotation_scoring_size: Option<u32>,
+    /// Skip the rotation search when the unrotated coarse match has at least this
+    /// fraction of the cells as mutual matches (above 1: always search).
+    #[arg(
+        long = "rotation_accept_fraction",
+        visible_alias = "rotation-accept-fraction",
+        default_value_t = crate::matcher::pipeline::DEFAULT_IDENTITY_ACCEPT_FRACTION
+    )]
+    pub rotation_accept_fraction: f64,
     /// XFeat weights (else $TIEPOINT_WEIGHTS, else $TIEPOINT_CACHE/xfeat.pt).
     #[arg(long = "weights")]
     pub weights: Option<PathBuf>,
@@ -174,9 +183,10 @@ pub fn find_images(root: &Path) -> anyhow::Result<Vec<String>> {
 /// The settings a stored pair depends on.
 fn pair_settings(options: &PipelineOptions) -> String {
     format!(
-        "size={} scoring={} rotation={:?} coarse={:?} fine={:?}",
+        "size={} scoring={} accept={} rotation={:?} coarse={:?} fine={:?}",
         options.max_image_size,
         options.scoring_image_size,
+        options.identity_accept_fraction,
         options.rotation,
         options.coarse,
         options.fine
@@ -200,6 +210,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         .with_context(|| format!("--camera_model {}: unknown model", args.camera_model))?;
     if args.max_image_size < 32 {
         bail!("--max_image_size must be at least 32");
+    }
+    if !(args.rotation_accept_fraction >= 0.0) {
+        bail!("--rotation_accept_fraction must be a number at least 0");
     }
     let weights = resolve_weights(args.weights.as_deref())?;
     let net = XFeat::load(&weights)
@@ -341,6 +354,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         .rotation_scoring_size
         .unwrap_or_else(|| default_scoring_size(args.max_image_size))
         .min(args.max_image_size);
+    options.identity_accept_fraction = args.rotation_accept_fraction;
     let store_root = args
         .cache_path
         .clone()
@@ -415,6 +429,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             "image2": rj.name,
             "rotation_of_image2_deg": f64::from(result.rotation_k) * 45.0,
             "orientation_scores": result.orientation_scores,
+            "identity_accepted": result.identity_accepted,
             "coarse_matches": result.coarse_matches,
             "matches": pair.len(),
         });
@@ -455,6 +470,24 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         );
     } else {
         let tracked = apply(strategy, &all_pairs)?;
+        if args.verify == VerifyMode::Colmap {
+            let summary = write_raw_matches(&mut db, &tracked, args.overwrite)
+                .with_context(|| format!("writing {}", args.database_path.display()))?;
+            eprintln!(
+                "wrote {} keypoints of {} images and the raw matches of {} pairs",
+                summary.keypoints,
+                summary.images,
+                tracked.pairs.len()
+            );
+            drop(db);
+            verify_with_colmap(&args, &all_pairs, &registered)?;
+            eprintln!("done in {:.1} s", started.elapsed().as_secs_f64());
+            return Ok(if partial {
+                Outcome::Partial
+            } else {
+                Outcome::Done
+            });
+        }
         let summary = write_tracked(&mut db, &tracked, &VerifyOptions::default(), args.overwrite)
             .with_context(|| format!("writing {}", args.database_path.display()))?;
         let inliers: usize = summary.verifications.iter().map(|v| v.num_inliers()).sum();
@@ -466,10 +499,6 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             inliers,
             inliers as f64 / summary.verifications.len().max(1) as f64
         );
-        if args.verify == VerifyMode::Colmap {
-            drop(db);
-            verify_with_colmap(&args, &all_pairs, &registered)?;
-        }
     }
     eprintln!("done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(if partial {
@@ -479,7 +508,8 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
     })
 }
 
-/// Removes tiepoint's verified geometries of `pairs` and lets COLMAP verify them.
+/// Lets COLMAP verify `pairs`, whose raw matches are in the database and whose
+/// geometries `write_raw_matches` removed.
 fn verify_with_colmap(
     args: &MatchArgs,
     pairs: &[PairMatches],
@@ -489,17 +519,6 @@ fn verify_with_colmap(
         .iter()
         .map(|r| (r.image_id, r.name.as_str()))
         .collect();
-    let mut conn = rusqlite::Connection::open(&args.database_path)
-        .with_context(|| format!("opening {}", args.database_path.display()))?;
-    let tx = conn.transaction()?;
-    for p in pairs {
-        tx.execute(
-            "DELETE FROM two_view_geometries WHERE pair_id = ?1",
-            [crate::colmap::database::image_ids_to_pair_id(p.image_id1, p.image_id2) as i64],
-        )?;
-    }
-    tx.commit()?;
-    drop(conn);
     let list = tempfile::Builder::new()
         .prefix("tiepoint_pairs")
         .suffix(".txt")

@@ -55,8 +55,11 @@ use crate::matcher::preprocess::{prepare, GrayImage32, PreprocessError, SIDE_MUL
 /// Orientations searched: `k·45°`, k = 0..7.
 pub const ORIENTATIONS: u8 = 8;
 
-/// Smallest scoring size chosen by default.
-pub const MIN_SCORING_IMAGE_SIZE: u32 = 256;
+/// Longest side of the images the orientation search scores on, by default.
+pub const DEFAULT_SCORING_IMAGE_SIZE: u32 = 256;
+
+/// Default of [`PipelineOptions::identity_accept_fraction`].
+pub const DEFAULT_IDENTITY_ACCEPT_FRACTION: f64 = 0.1;
 
 /// Whether to search B's in-plane rotation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -74,6 +77,10 @@ pub struct PipelineOptions {
     pub max_image_size: u32,
     /// Longest side of the images the orientation search scores on.
     pub scoring_image_size: u32,
+    /// The identity is kept without searching when the full-size coarse match of the
+    /// unrotated images has at least this fraction of the smaller grid's cells as
+    /// mutual matches (a value above 1 always searches).
+    pub identity_accept_fraction: f64,
     pub rotation: RotationMode,
     pub coarse: CoarseOptions,
     pub fine: FineOptions,
@@ -86,6 +93,7 @@ impl PipelineOptions {
         Self {
             max_image_size,
             scoring_image_size: default_scoring_size(max_image_size),
+            identity_accept_fraction: DEFAULT_IDENTITY_ACCEPT_FRACTION,
             rotation: RotationMode::Search,
             coarse: CoarseOptions::default(),
             fine: FineOptions::default(),
@@ -99,11 +107,15 @@ impl Default for PipelineOptions {
     }
 }
 
-/// Half of `max_image_size`, at least [`MIN_SCORING_IMAGE_SIZE`], at most `max_image_size`.
+/// [`DEFAULT_SCORING_IMAGE_SIZE`], at most `max_image_size`.
 pub fn default_scoring_size(max_image_size: u32) -> u32 {
-    (max_image_size / 2)
-        .max(MIN_SCORING_IMAGE_SIZE)
-        .min(max_image_size)
+    DEFAULT_SCORING_IMAGE_SIZE.min(max_image_size)
+}
+
+/// Whether `mutual_matches` coarse matches of the unrotated pair, on grids whose
+/// smaller one has `cells` cells, settle the orientation without a search.
+pub fn identity_is_clear(mutual_matches: usize, cells: usize, options: &PipelineOptions) -> bool {
+    cells > 0 && mutual_matches as f64 >= options.identity_accept_fraction * cells as f64
 }
 
 #[derive(Debug, Error)]
@@ -554,8 +566,11 @@ pub struct PairResult {
     pub confidence: Vec<f32>,
     /// The orientation of B matched, multiples of 45°.
     pub rotation_k: u8,
-    /// Coarse mutual matches per orientation at the scoring size (empty without search).
+    /// Coarse mutual matches per orientation at the scoring size (empty when no
+    /// search ran).
     pub orientation_scores: Vec<usize>,
+    /// Whether the unrotated match was clear enough to skip the search.
+    pub identity_accepted: bool,
     /// Coarse mutual matches at full size.
     pub coarse_matches: usize,
 }
@@ -594,23 +609,41 @@ pub fn match_pair(
     let name_a = extractor.source(a)?.name.clone();
     let name_b = extractor.source(b)?.name.clone();
     let names = (name_a.as_str(), name_b.as_str());
-    let (rotation_k, orientation_scores) = match options.rotation {
-        RotationMode::None => (0u8, Vec::new()),
-        RotationMode::Search => {
-            let size = options.scoring_image_size;
-            let fa = extractor.features(a, size, 0)?;
-            let ks: Vec<u8> = (0..ORIENTATIONS).collect();
-            let fbs = extractor.features_many(b, size, &ks)?;
-            let mut scores = Vec::with_capacity(fbs.len());
-            for fb in &fbs {
-                scores.push(coarse(&fa, fb, &options.coarse, names)?.len());
-            }
-            (best_orientation(&scores), scores)
-        }
-    };
     let fa = extractor.features(a, options.max_image_size, 0)?;
-    let fb = extractor.features(b, options.max_image_size, rotation_k)?;
-    let coarse_matches = coarse(&fa, &fb, &options.coarse, names)?;
+    let fb0 = extractor.features(b, options.max_image_size, 0)?;
+    let coarse0 = coarse(&fa, &fb0, &options.coarse, names)?;
+    let cells = fa.cells().min(fb0.cells());
+    let (rotation_k, orientation_scores, identity_accepted, fb, coarse_matches) =
+        match options.rotation {
+            RotationMode::None => (0u8, Vec::new(), false, fb0, coarse0),
+            RotationMode::Search if identity_is_clear(coarse0.len(), cells, options) => {
+                (0u8, Vec::new(), true, fb0, coarse0)
+            }
+            RotationMode::Search => {
+                let size = options.scoring_image_size;
+                let fa_small = extractor.features(a, size, 0)?;
+                let ks: Vec<u8> = (0..ORIENTATIONS).collect();
+                let fbs = extractor.features_many(b, size, &ks)?;
+                let mut scores = Vec::with_capacity(fbs.len());
+                for fb in &fbs {
+                    scores.push(coarse(&fa_small, fb, &options.coarse, names)?.len());
+                }
+                let best = best_orientation(&scores);
+                if best == 0 {
+                    (0u8, scores, false, fb0, coarse0)
+                } else {
+                    // The small images chose a rotation; the full-size match decides
+                    // between it and the identity, whose match is already at hand.
+                    let fbk = extractor.features(b, options.max_image_size, best)?;
+                    let coarse_k = coarse(&fa, &fbk, &options.coarse, names)?;
+                    if coarse_k.len() > coarse0.len() {
+                        (best, scores, false, fbk, coarse_k)
+                    } else {
+                        (0u8, scores, false, fb0, coarse0)
+                    }
+                }
+            }
+        };
     let n = coarse_matches.len();
     let mut desc_a = Vec::with_capacity(n * DESC_DIM);
     let mut desc_b = Vec::with_capacity(n * DESC_DIM);
@@ -657,6 +690,7 @@ pub fn match_pair(
         confidence: Vec::with_capacity(fine.len()),
         rotation_k,
         orientation_scores,
+        identity_accepted,
         coarse_matches: n,
     };
     for m in &fine {

@@ -161,6 +161,29 @@ pub fn write_tracked(
     options: &VerifyOptions,
     overwrite: bool,
 ) -> Result<WriteSummary, WriterError> {
+    write_pairs(db, tracked, Some(options), overwrite)
+}
+
+/// Writes keypoints and raw matches only, for a verification that runs elsewhere
+/// (`colmap matches_importer`, which leaves pairs that already have a geometry
+/// alone): in the same transaction, the `two_view_geometries` rows of the pairs
+/// written are removed (with `overwrite`; without it an existing row fails the write
+/// like any other). The summary has no verifications.
+pub fn write_raw_matches(
+    db: &mut Database,
+    tracked: &TrackedMatches,
+    overwrite: bool,
+) -> Result<WriteSummary, WriterError> {
+    write_pairs(db, tracked, None, overwrite)
+}
+
+fn write_pairs(
+    db: &mut Database,
+    tracked: &TrackedMatches,
+    verify: Option<&VerifyOptions>,
+    overwrite: bool,
+) -> Result<WriteSummary, WriterError> {
+    let calibrated = verify.is_some_and(|o| o.calibrated);
     let path = db.path().to_path_buf();
     check_indices(tracked)?;
     // Images and cameras: read only, checked against the matches' image sizes.
@@ -189,7 +212,7 @@ pub fn write_tracked(
                 matches: *size,
             });
         }
-        if options.calibrated {
+        if calibrated {
             let mean_focal = camera
                 .model
                 .mean_focal_length(&camera.params)
@@ -211,11 +234,14 @@ pub fn write_tracked(
         }
     }
 
-    let verifications: Vec<PairVerification> = tracked
-        .pairs
-        .par_iter()
-        .map(|p| verify_pair(&path, tracked, p, options, &intrinsics))
-        .collect::<Result<_, _>>()?;
+    let verifications: Vec<PairVerification> = match verify {
+        Some(options) => tracked
+            .pairs
+            .par_iter()
+            .map(|p| verify_pair(&path, tracked, p, options, &intrinsics))
+            .collect::<Result<_, _>>()?,
+        None => Vec::new(),
+    };
 
     // Existing pairs that reference keypoints about to change but are not rewritten.
     let rewritten: BTreeSet<u32> = tracked.keypoints.keys().copied().collect();
@@ -249,6 +275,37 @@ pub fn write_tracked(
         writer.write_matches(p.image_id1, p.image_id2, &p.matches)?;
         writer.write_two_view_geometry(p.image_id1, p.image_id2, &v.geometry)?;
     }
+    let mut existing_geometries = Vec::new();
+    if verify.is_none() {
+        for p in &tracked.pairs {
+            writer.write_matches(p.image_id1, p.image_id2, &p.matches)?;
+            let pair_id = image_ids_to_pair_id(p.image_id1, p.image_id2) as i64;
+            let db = writer.database();
+            let sql = if overwrite {
+                "DELETE FROM two_view_geometries WHERE pair_id = ?1"
+            } else {
+                "SELECT 1 FROM two_view_geometries WHERE pair_id = ?1"
+            };
+            let mut stmt = db
+                .conn()
+                .prepare_cached(sql)
+                .map_err(|e| db.ctx().err("clearing two_view_geometries", e))?;
+            let found = if overwrite {
+                stmt.execute([pair_id])
+                    .map_err(|e| db.ctx().err("clearing two_view_geometries", e))?
+                    > 0
+            } else {
+                stmt.exists([pair_id])
+                    .map_err(|e| db.ctx().err("reading two_view_geometries", e))?
+            };
+            if found && !overwrite {
+                existing_geometries.push(format!(
+                    "two-view geometry of images {} and {} exists",
+                    p.image_id1, p.image_id2
+                ));
+            }
+        }
+    }
     for &(a, b) in &stale {
         writer.write_matches(a, b, &[])?;
         writer.write_two_view_geometry(
@@ -257,8 +314,9 @@ pub fn write_tracked(
             &TwoViewGeometry::from_inliers(TwoViewConfig::Degenerate, Vec::new()),
         )?;
     }
-    if !writer.report().skipped.is_empty() {
-        let existing = writer.report().skipped.clone();
+    if !writer.report().skipped.is_empty() || !existing_geometries.is_empty() {
+        let mut existing = writer.report().skipped.clone();
+        existing.extend(existing_geometries);
         drop(writer); // rolls back
         return Err(WriterError::Exists { path, existing });
     }
