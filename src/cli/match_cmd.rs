@@ -430,6 +430,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             "rotation_of_image2_deg": f64::from(result.rotation_k) * 45.0,
             "orientation_scores": result.orientation_scores,
             "identity_accepted": result.identity_accepted,
+            "identity_coarse_matches": result.identity_coarse_matches,
             "coarse_matches": result.coarse_matches,
             "matches": pair.len(),
         });

@@ -571,6 +571,8 @@ pub struct PairResult {
     pub orientation_scores: Vec<usize>,
     /// Whether the unrotated match was clear enough to skip the search.
     pub identity_accepted: bool,
+    /// Coarse mutual matches of the unrotated images at full size.
+    pub identity_coarse_matches: usize,
     /// Coarse mutual matches at full size.
     pub coarse_matches: usize,
 }
@@ -613,6 +615,7 @@ pub fn match_pair(
     let fb0 = extractor.features(b, options.max_image_size, 0)?;
     let coarse0 = coarse(&fa, &fb0, &options.coarse, names)?;
     let cells = fa.cells().min(fb0.cells());
+    let identity_coarse_matches = coarse0.len();
     let (rotation_k, orientation_scores, identity_accepted, fb, coarse_matches) =
         match options.rotation {
             RotationMode::None => (0u8, Vec::new(), false, fb0, coarse0),
@@ -691,6 +694,7 @@ pub fn match_pair(
         rotation_k,
         orientation_scores,
         identity_accepted,
+        identity_coarse_matches,
         coarse_matches: n,
     };
     for m in &fine {
