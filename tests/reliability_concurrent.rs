@@ -13,6 +13,7 @@
 //! Needs `colmap` and `sqlite3` (`apt-get install -y colmap sqlite3`); without them
 //! the checks through them fail under `CI=true`, else are skipped with a notice.
 mod reliability_support;
+mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

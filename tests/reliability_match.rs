@@ -19,6 +19,7 @@
 //! and `sqlite3`; without them the tests fail under `CI=true`, else print a notice and
 //! return.
 mod reliability_support;
+mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -26,79 +27,12 @@ use std::time::Duration;
 
 use image::{GrayImage, ImageBuffer, Luma, Rgb, RgbImage};
 use reliability_support::{
-    assert_colmap_reads, assert_integrity_ok, assert_same_tables, dump_tables, vm_hwm_kib,
+    assert_colmap_reads, assert_integrity_ok, assert_same_tables, dump_tables, scene_crops,
+    vm_hwm_kib, H, W,
 };
+use support::weights;
 use tiepoint::colmap::database::{CameraRecord, Database, ImageRecord};
 use tiepoint::colmap::CameraModel;
-use tiepoint::matcher::weights_path::resolve_weights;
-use tiepoint::util::rng::Rng;
-
-const W: u32 = 256;
-const H: u32 = 192;
-
-fn weights() -> Option<PathBuf> {
-    match resolve_weights(None) {
-        Ok(p) if p.exists() => Some(p),
-        _ if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("CI=true and the XFeat weights are missing (colmap_scripts/setup.sh)")
-        }
-        _ => {
-            eprintln!("notice: XFeat weights missing; this reliability_match test checked nothing");
-            None
-        }
-    }
-}
-
-/// A seeded smooth grey texture (sum of random Gaussian blobs and stripes).
-fn texture(seed: u64, width: u32, height: u32) -> Vec<f32> {
-    let mut rng = Rng::new(seed);
-    let mut v = vec![0.0f32; (width * height) as usize];
-    let blobs: Vec<(f64, f64, f64, f64)> = (0..(width * height / 900).max(40))
-        .map(|_| {
-            (
-                rng.range(0.0, width as f64),
-                rng.range(0.0, height as f64),
-                rng.range(3.0, 14.0),
-                rng.range(-1.0, 1.0),
-            )
-        })
-        .collect();
-    for &(cx, cy, s, a) in &blobs {
-        let r = (3.0 * s) as i64;
-        for y in (cy as i64 - r).max(0)..(cy as i64 + r).min(height as i64) {
-            for x in (cx as i64 - r).max(0)..(cx as i64 + r).min(width as i64) {
-                let d2 = (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2);
-                v[(y as u32 * width + x as u32) as usize] +=
-                    (a * (-d2 / (2.0 * s * s)).exp()) as f32;
-            }
-        }
-    }
-    v
-}
-
-/// `count` overlapping W×H crops of one scene texture, as RGB images.
-fn scene_crops(seed: u64, count: usize) -> Vec<RgbImage> {
-    let (sw, sh) = (W * 3, H * 2);
-    let tex = texture(seed, sw, sh);
-    let mut rng = Rng::new(seed ^ 0x5eed);
-    (0..count)
-        .map(|_| {
-            let ox = rng.below(u64::from(sw - W)) as u32;
-            let oy = rng.below(u64::from(sh - H)) as u32;
-            ImageBuffer::from_fn(W, H, |x, y| {
-                let t = tex[((y + oy) * sw + x + ox) as usize];
-                let g = (128.0 + 90.0 * t).clamp(0.0, 255.0) as u8;
-                Rgb([g, g.saturating_add(10), g.saturating_sub(10)])
-            })
-        })
-        .collect()
-}
-
-fn jpeg_bytes(img: &RgbImage) -> Vec<u8> {
-    let mut out = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
-    out.into_inner()
-}
 
 /// A JPEG with an EXIF APP1 segment holding Orientation = 6 (rotate 90° CW to view),
 /// inserted after SOI. TIFF little-endian, one IFD entry: tag 0x0112, SHORT, 1, 6.

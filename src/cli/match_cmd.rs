@@ -126,6 +126,10 @@ pub struct MatchArgs {
     /// Recompute pairs in the match store and replace rows in the database.
     #[arg(long = "overwrite")]
     pub overwrite: bool,
+    /// Where the network and matching run: cpu, gpu, or auto (a hardware GPU when
+    /// one opens, else the CPU). Built without the `gpu` feature: cpu only.
+    #[arg(long = "device", value_enum, default_value = "auto")]
+    pub device: super::device::DeviceArg,
     /// The colmap binary for --verify colmap.
     #[arg(
         long = "colmap_path",
@@ -205,6 +209,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
     let net = XFeat::load(&weights)
         .with_context(|| format!("loading the XFeat weights {}", weights.display()))?;
     let hash = weights_hash(&weights)?;
+    let device = super::device::open(args.device, &weights)?;
     if !args.image_path.is_dir() {
         bail!("--image_path {} is not a folder", args.image_path.display());
     }
@@ -354,7 +359,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             path: args.image_path.join(&r.name),
         })
         .collect();
-    let extractor = Extractor::new(&net, sources, Some(&store));
+    let extractor = device.attach(Extractor::new(&net, sources, Some(&store)));
     let progress = ProgressBar::new(pair_list.pairs.len() as u64);
     progress.set_style(
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} pairs, {elapsed} {msg}")

@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod device;
 pub mod eval;
 pub mod match_cmd;
 pub mod model_convert;

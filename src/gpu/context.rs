@@ -28,6 +28,14 @@ pub struct AdapterDescription {
     pub driver: String,
 }
 
+impl AdapterDescription {
+    /// A software rasteriser (Mesa's lavapipe, SwiftShader, WARP): wgpu's device type
+    /// `Cpu`.
+    pub fn is_software(&self) -> bool {
+        self.device_type == format!("{:?}", wgpu::DeviceType::Cpu)
+    }
+}
+
 impl std::fmt::Display for AdapterDescription {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(

@@ -15,7 +15,11 @@
 //!
 //! [`Device`] is the user's choice (`cpu`, `gpu`, `auto`); [`select`] resolves it to a
 //! [`Backend`]: `gpu` fails when no adapter exists, `auto` falls back to the CPU and says
-//! so. Agreement with the CPU path (within 1e-3 relative; coarse match sets identical
+//! so. `auto` takes a hardware adapter only: a software one (Mesa's lavapipe, wgpu's
+//! device type `Cpu`) runs on the same CPU cores as the CPU path, slower, so `auto`
+//! runs the CPU path beside it and only `--device gpu` uses it (as the tests do).
+//! [`GpuMatcher`] is the backend `tiepoint match` hands to the pipeline
+//! (`matcher::pipeline::MatchCompute`): backbone, coarse and fine head on the GPU. Agreement with the CPU path (within 1e-3 relative; coarse match sets identical
 //! but for ties) is checked by `tests/gpu_*.rs`, on software Vulkan (Mesa lavapipe)
 //! where no GPU exists.
 pub mod coarse;
@@ -28,8 +32,10 @@ pub use context::{AdapterDescription, GpuContext};
 pub use conv::{GpuBackbone, GpuDescriptors};
 pub use fine::GpuFineHead;
 
-use crate::matcher::coarse::CoarseError;
-use crate::matcher::network::WeightsError;
+use crate::matcher::coarse::{CoarseError, CoarseMatch, CoarseOptions};
+use crate::matcher::network::{StateDict, WeightsError, DESC_DIM};
+use crate::matcher::pipeline::{ComputeError, MatchCompute};
+use crate::matcher::preprocess::GrayImage32;
 
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
@@ -114,18 +120,78 @@ impl Backend {
     }
 }
 
-/// Resolves `device`: `Cpu` → CPU; `Gpu` → the adapter or an error; `Auto` → the
-/// adapter when one opens, else the CPU (the reason is in the returned note).
+/// Resolves `device`: `Cpu` → CPU; `Gpu` → the adapter (software ones too) or an
+/// error; `Auto` → a hardware adapter when one opens, else the CPU (the reason is in
+/// the returned note).
 pub fn select(device: Device) -> Result<(Backend, Option<String>), GpuError> {
     match device {
         Device::Cpu => Ok((Backend::Cpu, None)),
         Device::Gpu => Ok((Backend::Gpu(GpuContext::new()?), None)),
         Device::Auto => match GpuContext::new() {
+            Ok(ctx) if ctx.adapter().is_software() => Ok((
+                Backend::Cpu,
+                Some(format!(
+                    "the only GPU adapter is a software one ({}); running on the CPU (--device gpu uses it)",
+                    ctx.adapter()
+                )),
+            )),
             Ok(ctx) => Ok((Backend::Gpu(ctx), None)),
             Err(e) => Ok((
                 Backend::Cpu,
                 Some(format!("no GPU, running on the CPU: {e}")),
             )),
         },
+    }
+}
+
+/// The matcher's heavy steps on a GPU: XFeat's backbone and fine head with weights
+/// uploaded once, and the tiled coarse matcher.
+pub struct GpuMatcher {
+    ctx: GpuContext,
+    backbone: GpuBackbone,
+    head: GpuFineHead,
+}
+
+impl GpuMatcher {
+    /// Uploads the backbone and fine head of `sd` (XFeat's state dict) to `ctx`.
+    pub fn new(ctx: GpuContext, sd: &StateDict) -> Result<GpuMatcher, GpuError> {
+        let backbone = GpuBackbone::from_state_dict(&ctx, sd)?;
+        let head = GpuFineHead::from_state_dict(&ctx, sd)?;
+        Ok(GpuMatcher {
+            ctx,
+            backbone,
+            head,
+        })
+    }
+
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+}
+
+impl MatchCompute for GpuMatcher {
+    fn describe(&self) -> String {
+        format!("GPU {}", self.ctx.adapter())
+    }
+
+    fn dense_descriptors(
+        &self,
+        image: &GrayImage32,
+    ) -> Result<(usize, usize, Vec<f32>), ComputeError> {
+        let d = self.backbone.descriptors(&self.ctx, image)?;
+        Ok((d.h8, d.w8, d.desc))
+    }
+
+    fn coarse_matches(
+        &self,
+        desc_a: &[f32],
+        desc_b: &[f32],
+        options: &CoarseOptions,
+    ) -> Result<Vec<CoarseMatch>, ComputeError> {
+        Ok(match_coarse(&self.ctx, desc_a, desc_b, DESC_DIM, options)?)
+    }
+
+    fn fine_logits(&self, fa: &[f32], fb: &[f32], n: usize) -> Result<Vec<f32>, ComputeError> {
+        Ok(self.head.logits(&self.ctx, fa, fb, n)?)
     }
 }

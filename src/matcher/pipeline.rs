@@ -41,6 +41,13 @@
 //! [`PairResult`]: the bidirectional two-anchor fine matches (see `fine`) of A's
 //! original-image COLMAP pixels against B's, each with its `P_f`, and the orientation
 //! chosen with every orientation's score.
+//!
+//! # Where the arithmetic runs
+//! By default the CPU network (`XFeat`) and `matcher::coarse` do the work. An
+//! [`Extractor`] given a [`MatchCompute`] ([`Extractor::with_compute`]; the GPU path of
+//! `crate::gpu` is one, behind the `gpu` feature) sends the backbone forward, the
+//! coarse matching and the fine head there instead; preprocessing, rotation, the fine
+//! decoding and the mapping back to original pixels stay here, shared by both.
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -143,8 +150,43 @@ pub enum PipelineError {
     },
     #[error("image {name}: feature cache: {message}")]
     Cache { name: String, message: String },
+    #[error("{what} on {backend}: {source}")]
+    Compute {
+        /// The image or pair and the step, e.g. `image a.png: backbone`.
+        what: String,
+        backend: String,
+        #[source]
+        source: ComputeError,
+    },
     #[error("image index {index} is not in the image list of {count}")]
     NoSuchImage { index: usize, count: usize },
+}
+
+/// A failure of a [`MatchCompute`] backend.
+pub type ComputeError = Box<dyn std::error::Error + Send + Sync>;
+
+/// The three heavy steps of matching, on a backend other than the CPU network.
+///
+/// Each must compute what the CPU path computes (`XFeat::dense_features`' descriptors,
+/// `matcher::coarse::match_coarse`, `XFeat::fine_logits`) up to the backend's rounding.
+pub trait MatchCompute: Sync {
+    /// One line naming the backend (a GPU adapter, say), for messages.
+    fn describe(&self) -> String;
+    /// The raw 1/8 descriptor map of a network-sized image: `(h8, w8, desc)` with cell
+    /// `(i, j)` at `(i·w8 + j)·64`.
+    fn dense_descriptors(
+        &self,
+        image: &GrayImage32,
+    ) -> Result<(usize, usize, Vec<f32>), ComputeError>;
+    /// Coarse matches of `desc_a` against `desc_b` (64-d rows).
+    fn coarse_matches(
+        &self,
+        desc_a: &[f32],
+        desc_b: &[f32],
+        options: &CoarseOptions,
+    ) -> Result<Vec<CoarseMatch>, ComputeError>;
+    /// The fine head's `n × 64` logits of the descriptor rows `fa` against `fb`.
+    fn fine_logits(&self, fa: &[f32], fb: &[f32], n: usize) -> Result<Vec<f32>, ComputeError>;
 }
 
 /// A rotation of a base network image by `k·45°` onto a canvas (see the module docs).
@@ -318,23 +360,47 @@ pub fn compute_features(
     k: u8,
     name: &str,
 ) -> Result<ImageFeatures, PipelineError> {
+    compute_features_on(net, None, gray, image_size, k, name)
+}
+
+/// [`compute_features`] with the backbone on `compute` when given.
+pub fn compute_features_on(
+    net: &XFeat,
+    compute: Option<&dyn MatchCompute>,
+    gray: &GrayImage32,
+    image_size: u32,
+    k: u8,
+    name: &str,
+) -> Result<ImageFeatures, PipelineError> {
     let prepared = prepare(gray, image_size, name).map_err(|source| PipelineError::Image {
         name: name.to_owned(),
         source,
     })?;
     let (canvas, rotation) = rotate_image(&prepared.image, k);
-    let dense = net
-        .dense_features(&canvas)
-        .map_err(|source| PipelineError::Network {
-            name: name.to_owned(),
-            source: Box::new(source),
-        })?;
+    let (h8, w8, desc) = match compute {
+        Some(c) => c
+            .dense_descriptors(&canvas)
+            .map_err(|source| PipelineError::Compute {
+                what: format!("image {name}: backbone"),
+                backend: c.describe(),
+                source,
+            })?,
+        None => {
+            let dense = net
+                .dense_features(&canvas)
+                .map_err(|source| PipelineError::Network {
+                    name: name.to_owned(),
+                    source: Box::new(source),
+                })?;
+            (dense.h8, dense.w8, dense.desc)
+        }
+    };
     Ok(ImageFeatures {
         original: [prepared.original_width, prepared.original_height],
         rotation,
-        w8: dense.w8,
-        h8: dense.h8,
-        desc: dense.desc,
+        w8,
+        h8,
+        desc,
     })
 }
 
@@ -394,6 +460,7 @@ type MemoryCache = (
 /// persistent cache, when given, holds all of them.
 pub struct Extractor<'a> {
     net: &'a XFeat,
+    compute: Option<&'a dyn MatchCompute>,
     images: Vec<ImageSource>,
     cache: Option<&'a dyn FeatureCache>,
     memory: Mutex<MemoryCache>,
@@ -409,6 +476,7 @@ impl<'a> Extractor<'a> {
     ) -> Extractor<'a> {
         Extractor {
             net,
+            compute: None,
             images,
             cache,
             memory: Mutex::new((HashMap::new(), VecDeque::new())),
@@ -417,8 +485,20 @@ impl<'a> Extractor<'a> {
         }
     }
 
+    /// Runs the backbone, coarse matching and fine head on `compute` instead of the
+    /// CPU network.
+    pub fn with_compute(mut self, compute: &'a dyn MatchCompute) -> Extractor<'a> {
+        self.compute = Some(compute);
+        self
+    }
+
     pub fn net(&self) -> &XFeat {
         self.net
+    }
+
+    /// The backend given by [`Extractor::with_compute`], if any.
+    pub fn compute(&self) -> Option<&'a dyn MatchCompute> {
+        self.compute
     }
 
     pub fn images(&self) -> &[ImageSource] {
@@ -517,7 +597,8 @@ impl<'a> Extractor<'a> {
                 if slot.is_some() {
                     continue;
                 }
-                let f = compute_features(self.net, &gray, image_size, k, &src.name)?;
+                let f =
+                    compute_features_on(self.net, self.compute, &gray, image_size, k, &src.name)?;
                 self.bump(|c| c.network_runs += 1);
                 if let Some(cache) = self.cache {
                     if let Err(message) = cache.save(&src, image_size, k, &f) {
@@ -572,11 +653,21 @@ pub fn best_orientation(scores: &[usize]) -> u8 {
 }
 
 fn coarse(
+    compute: Option<&dyn MatchCompute>,
     a: &ImageFeatures,
     b: &ImageFeatures,
     options: &CoarseOptions,
     names: (&str, &str),
 ) -> Result<Vec<CoarseMatch>, PipelineError> {
+    if let Some(c) = compute {
+        return c
+            .coarse_matches(&a.desc, &b.desc, options)
+            .map_err(|source| PipelineError::Compute {
+                what: format!("pair {} / {}: coarse matching", names.0, names.1),
+                backend: c.describe(),
+                source,
+            });
+    }
     match_coarse(&a.desc, &b.desc, DESC_DIM, options).map_err(|source| PipelineError::Coarse {
         name_a: names.0.to_owned(),
         name_b: names.1.to_owned(),
@@ -603,14 +694,14 @@ pub fn match_pair(
             let fbs = extractor.features_many(b, size, &ks)?;
             let mut scores = Vec::with_capacity(fbs.len());
             for fb in &fbs {
-                scores.push(coarse(&fa, fb, &options.coarse, names)?.len());
+                scores.push(coarse(extractor.compute(), &fa, fb, &options.coarse, names)?.len());
             }
             (best_orientation(&scores), scores)
         }
     };
     let fa = extractor.features(a, options.max_image_size, 0)?;
     let fb = extractor.features(b, options.max_image_size, rotation_k)?;
-    let coarse_matches = coarse(&fa, &fb, &options.coarse, names)?;
+    let coarse_matches = coarse(extractor.compute(), &fa, &fb, &options.coarse, names)?;
     let n = coarse_matches.len();
     let mut desc_a = Vec::with_capacity(n * DESC_DIM);
     let mut desc_b = Vec::with_capacity(n * DESC_DIM);
@@ -626,6 +717,16 @@ pub fn match_pair(
     };
     let (logits_ab, logits_ba) = if n == 0 {
         (Vec::new(), Vec::new())
+    } else if let Some(c) = extractor.compute() {
+        let head = |x: &[f32], y: &[f32]| {
+            c.fine_logits(x, y, n)
+                .map_err(|source| PipelineError::Compute {
+                    what: format!("pair {name_a} / {name_b}: fine head"),
+                    backend: c.describe(),
+                    source,
+                })
+        };
+        (head(&desc_a, &desc_b)?, head(&desc_b, &desc_a)?)
     } else {
         (
             extractor

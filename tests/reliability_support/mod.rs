@@ -1,38 +1,26 @@
-//! Shared helpers of the `reliability_*` tests: database integrity checks (SQLite's
-//! own and COLMAP's reader), a row-by-row dump of a COLMAP database for comparing two
-//! runs, and locating `colmap` / `sqlite3`.
+//! Shared helpers of the `reliability_*` and `gpu_*` tests: database integrity checks
+//! (SQLite's own and COLMAP's reader), a row-by-row dump of a COLMAP database for
+//! comparing two runs, peak memory of a child, and seeded overlapping test images.
 //!
-//! `colmap` is Debian's COLMAP 3.8 and `sqlite3` Debian's CLI
-//! (`apt-get install -y colmap sqlite3`). When one is missing the tests that need it
-//! fail under `CI=true` and otherwise print a notice and skip that check.
+//! Locating `colmap` / `sqlite3` and the CI rule come from `tests/support` (a test
+//! binary using this module declares `mod support;` too): when one is missing the
+//! tests that need it fail under `CI=true` and otherwise print a notice and skip that
+//! check.
 #![allow(dead_code)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
+use image::{ImageBuffer, Rgb, RgbImage};
 use rusqlite::types::Value;
 use rusqlite::{Connection, OpenFlags};
+use tiepoint::util::rng::Rng;
 
-/// A program on PATH, or `None` (after a notice) when missing outside CI.
-pub fn find_program(name: &str) -> Option<PathBuf> {
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|p| p.join(name))
-            .find(|p| p.is_file())
-    });
-    match found {
-        Some(p) => Some(p),
-        None if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("{name} is not installed (apt-get install -y {name}); CI=true requires it")
-        }
-        None => {
-            eprintln!(
-                "notice: {name} not found on PATH; skipping that check (set CI=true to fail)"
-            );
-            None
-        }
-    }
-}
+/// Size of the images of [`scene_crops`].
+pub const W: u32 = 256;
+pub const H: u32 = 192;
+
+pub use crate::support::find_program;
 
 /// `PRAGMA integrity_check` through the `sqlite3` CLI (an SQLite that is not the one
 /// tiepoint links) and through rusqlite; both must say `ok`.
@@ -164,4 +152,55 @@ pub fn vm_hwm_kib(pid: u32) -> Option<u64> {
         .find(|l| l.starts_with("VmHWM:"))
         .and_then(|l| l.split_whitespace().nth(1))
         .and_then(|v| v.parse().ok())
+}
+
+/// A seeded smooth grey texture (sum of random Gaussian blobs and stripes).
+pub fn texture(seed: u64, width: u32, height: u32) -> Vec<f32> {
+    let mut rng = Rng::new(seed);
+    let mut v = vec![0.0f32; (width * height) as usize];
+    let blobs: Vec<(f64, f64, f64, f64)> = (0..(width * height / 900).max(40))
+        .map(|_| {
+            (
+                rng.range(0.0, width as f64),
+                rng.range(0.0, height as f64),
+                rng.range(3.0, 14.0),
+                rng.range(-1.0, 1.0),
+            )
+        })
+        .collect();
+    for &(cx, cy, s, a) in &blobs {
+        let r = (3.0 * s) as i64;
+        for y in (cy as i64 - r).max(0)..(cy as i64 + r).min(height as i64) {
+            for x in (cx as i64 - r).max(0)..(cx as i64 + r).min(width as i64) {
+                let d2 = (x as f64 - cx).powi(2) + (y as f64 - cy).powi(2);
+                v[(y as u32 * width + x as u32) as usize] +=
+                    (a * (-d2 / (2.0 * s * s)).exp()) as f32;
+            }
+        }
+    }
+    v
+}
+
+/// `count` overlapping W×H crops of one scene texture, as RGB images.
+pub fn scene_crops(seed: u64, count: usize) -> Vec<RgbImage> {
+    let (sw, sh) = (W * 3, H * 2);
+    let tex = texture(seed, sw, sh);
+    let mut rng = Rng::new(seed ^ 0x5eed);
+    (0..count)
+        .map(|_| {
+            let ox = rng.below(u64::from(sw - W)) as u32;
+            let oy = rng.below(u64::from(sh - H)) as u32;
+            ImageBuffer::from_fn(W, H, |x, y| {
+                let t = tex[((y + oy) * sw + x + ox) as usize];
+                let g = (128.0 + 90.0 * t).clamp(0.0, 255.0) as u8;
+                Rgb([g, g.saturating_add(10), g.saturating_sub(10)])
+            })
+        })
+        .collect()
+}
+
+fn jpeg_bytes(img: &RgbImage) -> Vec<u8> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+    out.into_inner()
 }

@@ -1,0 +1,136 @@
+//! Helpers every test binary may share: the CI rule for missing tools and data,
+//! locating `colmap`, `sqlite3` and the XFeat weights, running `colmap` headless and
+//! tiepoint's binary, and reading numbers out of `colmap model_analyzer`.
+//!
+//! The CI rule (SPEC "Tests and data"): a test that needs `colmap`, the weights or
+//! another tool that is missing FAILS when the environment variable `CI` is `true`;
+//! otherwise it prints a notice and checks nothing more. `colmap` is Debian's COLMAP
+//! 3.8 and `sqlite3` Debian's CLI (`apt-get install -y colmap sqlite3`); the weights
+//! come from `colmap_scripts/setup.sh`.
+//!
+//! Each test binary that uses it declares `mod support;`.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Whether `CI` is `true`: missing tools and data are then failures.
+pub fn under_ci() -> bool {
+    std::env::var("CI").as_deref() == Ok("true")
+}
+
+/// Applies the CI rule to something the test needs and does not have: panics under
+/// `CI=true`, else prints a notice naming what is missing (and returns).
+pub fn missing(what: &str, how_to_get_it: &str) {
+    if under_ci() {
+        panic!("{what} is missing ({how_to_get_it}); CI=true requires it");
+    }
+    eprintln!("notice: {what} is missing ({how_to_get_it}); skipping (set CI=true to fail)");
+}
+
+/// A program on PATH, or `None` (after [`missing`]'s notice) when it is absent.
+pub fn find_program(name: &str) -> Option<PathBuf> {
+    let found = std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|p| p.join(name))
+            .find(|p| p.is_file())
+    });
+    if found.is_none() {
+        missing(
+            &format!("{name} (not on PATH)"),
+            &format!("apt-get install -y {name}"),
+        );
+    }
+    found
+}
+
+/// The `colmap` binary, or `None` when it is missing outside CI.
+pub fn colmap() -> Option<PathBuf> {
+    find_program("colmap")
+}
+
+/// The XFeat weights as the binary finds them, or `None` when missing outside CI.
+pub fn weights() -> Option<PathBuf> {
+    match tiepoint::matcher::weights_path::resolve_weights(None) {
+        Ok(p) if p.is_file() => Some(p),
+        Ok(p) => {
+            missing(
+                &format!("the XFeat weights ({})", p.display()),
+                "colmap_scripts/setup.sh",
+            );
+            None
+        }
+        Err(e) => {
+            missing(
+                &format!("the XFeat weights: {e}"),
+                "colmap_scripts/setup.sh",
+            );
+            None
+        }
+    }
+}
+
+/// stdout and stderr of a finished program, together.
+pub fn output_text(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr)
+}
+
+/// Runs `colmap ARGS` headless (`QT_QPA_PLATFORM=offscreen`); panics with its log
+/// when it fails.
+pub fn run_colmap(colmap: &Path, args: &[&str]) -> Output {
+    let out = Command::new(colmap)
+        .args(args)
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .output()
+        .expect("spawning colmap");
+    assert!(
+        out.status.success(),
+        "colmap {args:?} failed ({}):\n{}",
+        out.status,
+        output_text(&out)
+    );
+    out
+}
+
+/// [`run_colmap`], returning stdout and stderr together.
+pub fn run_colmap_text(colmap: &Path, args: &[&str]) -> String {
+    output_text(&run_colmap(colmap, args))
+}
+
+/// Runs tiepoint's binary with `args` (whatever its exit status).
+pub fn tiepoint(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tiepoint"))
+        .args(args)
+        .output()
+        .expect("spawning tiepoint")
+}
+
+/// Runs tiepoint's binary with `args`; panics with its log unless it exits 0.
+pub fn tiepoint_ok(args: &[&str]) -> String {
+    let out = tiepoint(args);
+    assert!(
+        out.status.success(),
+        "tiepoint {args:?} failed ({}):\n{}",
+        out.status,
+        output_text(&out)
+    );
+    output_text(&out)
+}
+
+/// A test path as `&str` (the temp folders are UTF-8).
+pub fn path_str(p: &Path) -> &str {
+    p.to_str().expect("UTF-8 test path")
+}
+
+/// The number after `label` in `colmap model_analyzer`'s output (e.g. "Mean
+/// reprojection error: 0.000015px" with label "Mean reprojection error:").
+pub fn analyzer_value(text: &str, label: &str) -> f64 {
+    let line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with(label))
+        .unwrap_or_else(|| panic!("no `{label}` in model_analyzer output:\n{text}"));
+    let value = line[line.find(label).map(|i| i + label.len()).unwrap_or(0)..]
+        .trim()
+        .trim_end_matches("px");
+    value.parse().unwrap_or_else(|e| panic!("`{line}`: {e}"))
+}
