@@ -1,14 +1,16 @@
 //! Pairs per second, GPU and CPU, in one run.
 //!
-//!     cargo bench --features gpu --bench gpu                      # 1440x1056, 1 rep
+//!     cargo bench --features gpu --bench gpu                      # 1440x1056, 1 pair
+//!     cargo bench --features gpu --bench gpu -- --pairs 4         # a chain of 4 pairs
 //!     cargo bench --features gpu --bench gpu -- --size 1024x768 --reps 3
 //!
-//! One pair = both images' backbone forward (descriptors), coarse matching of every
-//! cell against every cell, and the fine head in both directions on the coarse matches
-//! — what `tiepoint match` does for a pair whose features are not cached yet. The
+//! `--pairs N` matches a chain of N+1 views (pairs (k, k+1)): every view's backbone
+//! forward once (descriptors), then per pair coarse matching of every cell against
+//! every cell and the fine head in both directions on the coarse matches — what
+//! `tiepoint match --rotation none` does. Pairs per second = N / (all of it); the
 //! matching-only rate (features cached, as for an image's later pairs) is printed too.
-//! Inputs: two overlapping views of one seeded synthetic texture at the network size
-//! (default 1440x1056, a 4:3 photo at the paper's 1440 px). Prints the adapter; on a
+//! Inputs: overlapping views (shifted by (24, 16) px each) of one seeded synthetic
+//! texture at the network size (default 1440x1056, a 4:3 photo at the paper's 1440 px). Prints the adapter; on a
 //! machine without a GPU that is Mesa's software Vulkan (lavapipe), which runs on the
 //! CPU cores and says nothing of GPU speed. Weights are found as the binary finds them.
 use std::time::Instant;
@@ -66,6 +68,7 @@ fn gather(m: &[CoarseMatch], da: &[f32], db: &[f32]) -> (Vec<f32>, Vec<f32>) {
     (fa, fb)
 }
 
+/// Seconds spent over the whole chain (best of the reps, per stage).
 #[derive(Default, Clone, Copy)]
 struct Times {
     backbone: f64,
@@ -74,18 +77,19 @@ struct Times {
     matches: usize,
 }
 
-fn report(label: &str, runs: &[Times]) {
+fn report(label: &str, runs: &[Times], pairs: usize) {
     let best = |f: fn(&Times) -> f64| runs.iter().map(f).fold(f64::MAX, f64::min);
     let (bb, co, fi) = (best(|t| t.backbone), best(|t| t.coarse), best(|t| t.fine));
-    let pair = bb + co + fi;
+    let n = pairs as f64;
     println!(
-        "{label}: backbone {:.3} s (2 images), coarse {:.3} s, fine {:.3} s ({} matches) -> {:.4} pairs/s, {:.4} pairs/s with cached features",
+        "{label}: backbone {:.3} s ({} images), coarse {:.3} s, fine {:.3} s ({} matches over {pairs} pairs) -> {:.4} pairs/s, {:.4} pairs/s with cached features",
         bb,
+        pairs + 1,
         co,
         fi,
         runs[0].matches,
-        1.0 / pair,
-        1.0 / (co + fi)
+        n / (bb + co + fi),
+        n / (co + fi)
     );
 }
 
@@ -93,12 +97,18 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mut size = (1440usize, 1056usize);
     let mut reps = 1usize;
+    let mut pairs = 1usize;
     let mut i = 1;
     while i < args.len() {
         match args[i].as_str() {
             "--size" if i + 1 < args.len() => {
                 let (w, h) = args[i + 1].split_once('x').expect("--size WxH");
                 size = (w.parse().expect("width"), h.parse().expect("height"));
+                i += 1;
+            }
+            "--pairs" if i + 1 < args.len() => {
+                pairs = args[i + 1].parse().expect("--pairs N");
+                assert!(pairs >= 1, "--pairs must be at least 1");
                 i += 1;
             }
             "--reps" if i + 1 < args.len() => {
@@ -123,95 +133,100 @@ fn main() {
     let gpu_net = GpuBackbone::from_state_dict(&ctx, &sd).unwrap_or_else(|e| panic!("{e}"));
     let head = GpuFineHead::from_state_dict(&ctx, &sd).unwrap_or_else(|e| panic!("{e}"));
     let (w, h) = size;
-    let big = texture(w + 64, h + 64, 9);
-    let ia = crop(&big, w + 64, 16, 16, w, h);
-    let ib = crop(&big, w + 64, 40, 32, w, h);
+    let (bw, bh) = (w + 64 + 24 * pairs, h + 64 + 16 * pairs);
+    let big = texture(bw, bh, 9);
+    let views: Vec<GrayImage32> = (0..=pairs)
+        .map(|k| crop(&big, bw, 16 + 24 * k, 16 + 16 * k, w, h))
+        .collect();
+    let (ia, ib) = (&views[0], &views[1]);
     println!(
-        "network input {w}x{h}, {} cells per image, {reps} rep(s), best of reps",
+        "network input {w}x{h}, {} cells per image, {pairs} pair(s), {reps} rep(s), best of reps",
         (w / 8) * (h / 8)
     );
     let opts = CoarseOptions::default();
 
     // Warm-up: compiles the GPU pipelines' driver code.
-    let _ = gpu_net.descriptors(&ctx, &crop(&big, w + 64, 0, 0, 64, 64));
+    let _ = gpu_net.descriptors(&ctx, &crop(&big, bw, 0, 0, 64, 64));
 
     let mut gpu_runs = Vec::new();
     for _ in 0..reps {
+        let mut times = Times::default();
         let t = Instant::now();
-        let da = gpu_net
-            .descriptors(&ctx, &ia)
-            .unwrap_or_else(|e| panic!("{e}"));
-        let db = gpu_net
-            .descriptors(&ctx, &ib)
-            .unwrap_or_else(|e| panic!("{e}"));
-        let backbone = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let m = gpu::match_coarse(&ctx, &da.desc, &db.desc, DESC_DIM, &opts)
-            .unwrap_or_else(|e| panic!("{e}"));
-        let coarse_s = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let (fa, fb) = gather(&m, &da.desc, &db.desc);
-        let _ab = head
-            .logits(&ctx, &fa, &fb, m.len())
-            .unwrap_or_else(|e| panic!("{e}"));
-        let _ba = head
-            .logits(&ctx, &fb, &fa, m.len())
-            .unwrap_or_else(|e| panic!("{e}"));
-        let fine = t.elapsed().as_secs_f64();
-        gpu_runs.push(Times {
-            backbone,
-            coarse: coarse_s,
-            fine,
-            matches: m.len(),
-        });
+        let descs: Vec<Vec<f32>> = views
+            .iter()
+            .map(|v| {
+                gpu_net
+                    .descriptors(&ctx, v)
+                    .unwrap_or_else(|e| panic!("{e}"))
+                    .desc
+            })
+            .collect();
+        times.backbone = t.elapsed().as_secs_f64();
+        for pair in descs.windows(2) {
+            let (da, db) = (&pair[0], &pair[1]);
+            let t = Instant::now();
+            let m =
+                gpu::match_coarse(&ctx, da, db, DESC_DIM, &opts).unwrap_or_else(|e| panic!("{e}"));
+            times.coarse += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let (fa, fb) = gather(&m, da, db);
+            let _ab = head
+                .logits(&ctx, &fa, &fb, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let _ba = head
+                .logits(&ctx, &fb, &fa, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            times.fine += t.elapsed().as_secs_f64();
+            times.matches += m.len();
+        }
+        gpu_runs.push(times);
     }
-    report(&format!("GPU ({})", ctx.adapter().name), &gpu_runs);
+    report(&format!("GPU ({})", ctx.adapter().name), &gpu_runs, pairs);
 
     let mut cpu_runs = Vec::new();
     for _ in 0..reps {
+        let mut times = Times::default();
         let t = Instant::now();
-        let da = cpu_net
-            .dense_features(&ia)
-            .unwrap_or_else(|e| panic!("{e}"));
-        let db = cpu_net
-            .dense_features(&ib)
-            .unwrap_or_else(|e| panic!("{e}"));
-        let backbone = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let m = coarse::match_coarse(&da.desc, &db.desc, DESC_DIM, &opts)
-            .unwrap_or_else(|e| panic!("{e}"));
-        let coarse_s = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let (fa, fb) = gather(&m, &da.desc, &db.desc);
-        let _ab = cpu_net
-            .fine_logits(&fa, &fb, m.len())
-            .unwrap_or_else(|e| panic!("{e}"));
-        let _ba = cpu_net
-            .fine_logits(&fb, &fa, m.len())
-            .unwrap_or_else(|e| panic!("{e}"));
-        let fine = t.elapsed().as_secs_f64();
-        cpu_runs.push(Times {
-            backbone,
-            coarse: coarse_s,
-            fine,
-            matches: m.len(),
-        });
+        let descs: Vec<Vec<f32>> = views
+            .iter()
+            .map(|v| {
+                cpu_net
+                    .dense_features(v)
+                    .unwrap_or_else(|e| panic!("{e}"))
+                    .desc
+            })
+            .collect();
+        times.backbone = t.elapsed().as_secs_f64();
+        for pair in descs.windows(2) {
+            let (da, db) = (&pair[0], &pair[1]);
+            let t = Instant::now();
+            let m = coarse::match_coarse(da, db, DESC_DIM, &opts).unwrap_or_else(|e| panic!("{e}"));
+            times.coarse += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let (fa, fb) = gather(&m, da, db);
+            let _ab = cpu_net
+                .fine_logits(&fa, &fb, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let _ba = cpu_net
+                .fine_logits(&fb, &fa, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            times.fine += t.elapsed().as_secs_f64();
+            times.matches += m.len();
+        }
+        cpu_runs.push(times);
     }
     report(
         "CPU (dense_features includes the heatmap and keypoint heads)",
         &cpu_runs,
+        pairs,
     );
 
     // Agreement at this size (the tests check it at 256x192).
     let ga = gpu_net
-        .descriptors(&ctx, &ia)
+        .descriptors(&ctx, ia)
         .unwrap_or_else(|e| panic!("{e}"));
-    let ca = cpu_net
-        .dense_features(&ia)
-        .unwrap_or_else(|e| panic!("{e}"));
-    let cb = cpu_net
-        .dense_features(&ib)
-        .unwrap_or_else(|e| panic!("{e}"));
+    let ca = cpu_net.dense_features(ia).unwrap_or_else(|e| panic!("{e}"));
+    let cb = cpu_net.dense_features(ib).unwrap_or_else(|e| panic!("{e}"));
     let scale = ca.desc.iter().fold(0.0f32, |m, v| m.max(v.abs()));
     let worst = ga
         .desc

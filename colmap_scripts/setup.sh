@@ -34,9 +34,9 @@ say() { echo "setup: $*"; }
 # --- Debian packages ---------------------------------------------------------------
 # colmap: the mapper and the reference for every format test; sqlite3: the database
 # CLI the tests compare against; opencv-doc: example images for the SIFT tests;
-# python3-venv: throwaway environments (pip download, pycolmap tests); gcc and libc6-dev:
-# the bundled SQLite; unzip, curl.
-packages=(colmap sqlite3 opencv-doc mesa-vulkan-drivers python3 python3-venv unzip ca-certificates curl gcc libc6-dev)
+# python3-venv: throwaway environments (pip download, pycolmap tests); python3-pil: the
+# CMYK JPEG of the bad-images test; gcc and libc6-dev: the bundled SQLite; unzip, curl.
+packages=(colmap sqlite3 opencv-doc mesa-vulkan-drivers python3 python3-venv python3-pil unzip ca-certificates curl gcc libc6-dev)
 if [ "$torch" = 1 ]; then packages+=(python3-torch python3-numpy); fi
 missing=()
 for p in "${packages[@]}"; do

@@ -8,4 +8,4 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash colmap_scripts/setup.sh --no-build
 cargo test --release
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
-cargo test --release --features gpu --test gpu_matcher
+cargo test --release --features gpu --test gpu_matcher --test gpu_match_cli

@@ -16,6 +16,8 @@
 //! notice and returns. Inputs are 256×192 so that software Vulkan takes seconds.
 #![cfg(feature = "gpu")]
 
+mod support;
+
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -25,7 +27,6 @@ use tiepoint::matcher::coarse::{self, CoarseMatch, CoarseOptions};
 use tiepoint::matcher::fine::{decode_offset, FineOptions};
 use tiepoint::matcher::network::{StateDict, XFeat, DESC_DIM};
 use tiepoint::matcher::preprocess::GrayImage32;
-use tiepoint::matcher::weights_path::resolve_weights;
 use tiepoint::util::rng::Rng;
 
 const REL_TOL: f64 = 1e-3;
@@ -46,19 +47,6 @@ fn ctx() -> &'static GpuContext {
     ctx
 }
 
-fn weights() -> Option<PathBuf> {
-    match resolve_weights(None) {
-        Ok(p) => Some(p),
-        Err(e) => {
-            if std::env::var("CI").as_deref() == Ok("true") {
-                panic!("CI=true and the XFeat weights are missing: {e}");
-            }
-            eprintln!("notice: skipping (XFeat weights missing): {e}");
-            None
-        }
-    }
-}
-
 struct Networks {
     sd: StateDict,
     cpu: XFeat,
@@ -67,7 +55,7 @@ struct Networks {
 fn networks() -> Option<&'static Networks> {
     static NETS: OnceLock<Option<Networks>> = OnceLock::new();
     NETS.get_or_init(|| {
-        let path = weights()?;
+        let path = support::weights()?;
         let sd = StateDict::load(&path).expect("weights load");
         let cpu = XFeat::from_state_dict(&sd).expect("weights parse");
         Some(Networks { sd, cpu })

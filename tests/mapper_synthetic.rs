@@ -12,75 +12,17 @@
 //! Needs `colmap` (`apt-get install -y colmap`, or `bash colmap_scripts/setup.sh`):
 //! when it is missing these tests fail under `CI=true` and otherwise print a notice
 //! and return.
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod support;
 
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+use support::{
+    analyzer_value, colmap, path_str as s, run_colmap_text as colmap_run, tiepoint_ok as tiepoint,
+};
 use tiepoint::colmap::model::read_model;
 use tiepoint::colmap::Reconstruction;
-
-fn colmap() -> Option<PathBuf> {
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|p| p.join("colmap"))
-            .find(|p| p.is_file())
-    });
-    match found {
-        Some(p) => Some(p),
-        None if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("colmap is not installed (apt-get install -y colmap); CI=true requires it")
-        }
-        None => {
-            eprintln!("notice: colmap not found on PATH; skipping this test (set CI=true to fail)");
-            None
-        }
-    }
-}
-
-fn check_output(what: &str, out: Output) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        out.status.success(),
-        "{what} failed ({}):\n{stdout}\n{stderr}",
-        out.status
-    );
-    stdout + &stderr
-}
-
-fn colmap_run(colmap: &Path, args: &[&str]) -> String {
-    let out = Command::new(colmap)
-        .args(args)
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .output()
-        .expect("spawning colmap");
-    check_output(&format!("colmap {args:?}"), out)
-}
-
-fn tiepoint(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
-        .args(args)
-        .output()
-        .expect("spawning tiepoint");
-    check_output(&format!("tiepoint {args:?}"), out)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("UTF-8 test path")
-}
-
-/// A number after `label` in `colmap model_analyzer`'s output (e.g. "Mean
-/// reprojection error: 0.000015px").
-fn analyzer_value(text: &str, label: &str) -> f64 {
-    let line = text
-        .lines()
-        .find(|l| l.trim_start().starts_with(label))
-        .unwrap_or_else(|| panic!("no `{label}` in model_analyzer output:\n{text}"));
-    let value = line[line.find(label).map(|i| i + label.len()).unwrap_or(0)..]
-        .trim()
-        .trim_end_matches("px");
-    value.parse().unwrap_or_else(|e| panic!("`{line}`: {e}"))
-}
 
 fn rotation(q: [f64; 4]) -> [[f64; 3]; 3] {
     let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();

@@ -4,6 +4,7 @@
 //! to make COLMAP 3.8 fail too, so those cases are genuinely broken rather than merely
 //! unusual (COLMAP silently accepts a truncated `images.bin`; tiepoint is stricter).
 mod model_support;
+mod support;
 
 use std::path::{Path, PathBuf};
 

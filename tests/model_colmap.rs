@@ -13,6 +13,7 @@
 //! decimals, so its figures are compared to 5e-7 absolute (+1e-6 relative);
 //! undistorted points to 1e-6 px; doubles read or written through files bit-exact.
 mod model_support;
+mod support;
 
 use std::path::Path;
 

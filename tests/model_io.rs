@@ -2,6 +2,7 @@
 //! deterministic bytes, `rigs`/`frames` files kept through a conversion, and the text
 //! header comments compared with what COLMAP 3.8 writes (when `colmap` is installed).
 mod model_support;
+mod support;
 
 use model_support::{path_str, run_colmap, synthetic_model, tiepoint};
 use tiepoint::colmap::camera_models::ALL_MODELS;

@@ -2,6 +2,7 @@
 //! tiepoint's reader), and tiepoint's reader on the PLY that COLMAP 3.8 itself exports
 //! (`colmap model_converter --output_type PLY`) and on a hand-written ASCII file.
 mod model_support;
+mod support;
 
 use model_support::{colmap, path_str, run_colmap, synthetic_model, tiepoint};
 use tiepoint::colmap::camera_models::ALL_MODELS;

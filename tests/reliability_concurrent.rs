@@ -190,6 +190,19 @@ fn second_writer_past_its_busy_timeout_fails_naming_the_lock() {
         waited >= timeout,
         "gave up after {waited:?}, before its busy timeout"
     );
+    // The message says how long it really waited (regression: it used to print the
+    // busy timeout as the wait, also when SQLite reported the lock at once).
+    let reported: f64 = message
+        .split("gave up after ")
+        .nth(1)
+        .and_then(|rest| rest.split(" s").next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no measured wait in: {message}"));
+    assert!(
+        reported >= 0.25 && reported <= waited.as_secs_f64() + 0.05,
+        "reported {reported} s, measured {waited:?}: {message}"
+    );
+    assert!(message.contains("busy timeout 0.3 s"), "{message}");
 
     // Reads are not blocked by the writer (WAL) and do not see its open batch.
     assert!(second.matches(1, 2).unwrap().is_none());
@@ -421,4 +434,33 @@ fn regression_concurrent_open_or_create_races_on_table_creation() {
         assert!(db.images().unwrap().is_empty());
     }
     eprintln!("openers stopped by the lock over 20 rounds of 4: {locked}");
+}
+
+#[test]
+fn regression_lock_message_reports_the_wait_not_the_timeout() {
+    // A lock SQLite reports at once (no busy handler: a snapshot conflict in WAL mode,
+    // a deadlock in rollback mode) waited nothing; the message used to say "waited
+    // 10s" regardless.
+    let err = DatabaseError::Locked {
+        path: PathBuf::from("/data/project.db"),
+        waited: Some(Duration::from_millis(3)),
+        busy_timeout: Duration::from_secs(10),
+    };
+    let message = err.to_string();
+    assert!(
+        message.contains("gave up after 0.0 s, busy timeout 10.0 s"),
+        "{message}"
+    );
+    // Where the wait was not measured, only the timeout is named, never as a wait.
+    let err = DatabaseError::Locked {
+        path: PathBuf::from("/data/project.db"),
+        waited: None,
+        busy_timeout: Duration::from_secs(10),
+    };
+    let message = err.to_string();
+    assert!(message.contains("(busy timeout 10.0 s)"), "{message}");
+    assert!(
+        !message.contains("waited") && !message.contains("gave up"),
+        "{message}"
+    );
 }

@@ -15,6 +15,7 @@
 //! properties plus exhaustive count overwrites). The whole binary runs in well under
 //! a minute in release.
 mod model_support;
+mod support;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

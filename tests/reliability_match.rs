@@ -6,32 +6,37 @@
 //!   image, 16-bit and 8-bit grayscale PNGs, an EXIF-rotated JPEG (Orientation = 6,
 //!   APP1 segment written by hand), a name the database already holds, and an image in
 //!   the database whose file is missing. Each broken one is named on stderr, the rest
-//!   is processed, exit code 1. A CMYK JPEG cannot be made with the `image` crate (its
-//!   encoder writes no CMYK), so that case is not covered here.
+//!   is processed, exit code 1. A CMYK JPEG (made by Pillow: the `image` crate's
+//!   encoder writes no CMYK) is decoded, converted to RGB, and matched like the same
+//!   picture as PNG.
 //! - interruption: SIGKILL at several moments; the database must pass
 //!   `integrity_check`, be readable by COLMAP, hold complete pairs only (matches and
 //!   geometries of the same pairs), and a rerun must end with the same rows as an
 //!   uninterrupted run (compared table by table, row by row).
+//! - adding images: a rerun on a grown folder replaces tiepoint's own keypoints (its
+//!   ledger in the match store) without `--overwrite` and ends as one run over all
+//!   images; keypoints another program wrote, or changed since, stop the run (exit 2)
+//!   naming the image, the database unchanged.
 //! - memory: peak RSS (VmHWM of the child) of exhaustive runs over a growing number of
 //!   images; `TIEPOINT_MEMORY_IMAGES` (default `12,24`) sets the counts.
 //!
-//! Needs the XFeat weights (`$TIEPOINT_WEIGHTS` or `$TIEPOINT_CACHE/xfeat.pt`), `colmap`
-//! and `sqlite3`; without them the tests fail under `CI=true`, else print a notice and
-//! return.
+//! Needs the XFeat weights (`$TIEPOINT_WEIGHTS` or `$TIEPOINT_CACHE/xfeat.pt`), `colmap`,
+//! `sqlite3` and (CMYK case) Pillow for `/usr/bin/python3`; without them the tests fail
+//! under `CI=true`, else print a notice and return.
 mod reliability_support;
 mod support;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use image::{GrayImage, ImageBuffer, Luma, Rgb, RgbImage};
+use image::{GrayImage, ImageBuffer, Luma, RgbImage};
 use reliability_support::{
-    assert_colmap_reads, assert_integrity_ok, assert_same_tables, dump_tables, scene_crops,
-    vm_hwm_kib, H, W,
+    assert_colmap_reads, assert_integrity_ok, assert_same_tables, dump_tables, jpeg_bytes,
+    scene_crops, texture, vm_hwm_kib, H, W,
 };
 use support::weights;
-use tiepoint::colmap::database::{CameraRecord, Database, ImageRecord};
+use tiepoint::colmap::database::{CameraRecord, Database, ImageRecord, Keypoints};
 use tiepoint::colmap::CameraModel;
 
 /// A JPEG with an EXIF APP1 segment holding Orientation = 6 (rotate 90° CW to view),
@@ -553,7 +558,9 @@ fn two_match_processes_on_one_database() {
             code == Some(0)
                 || (code == Some(2)
                     && stderr.contains(db.to_str().unwrap())
-                    && (stderr.contains("locked") || stderr.contains("exist"))),
+                    && (stderr.contains("locked")
+                        || stderr.contains("exist")
+                        || stderr.contains("did not write"))),
             "exit {code:?}: {stderr}"
         );
         if code == Some(2) {
@@ -598,4 +605,275 @@ fn regression_skip_messages_reach_a_non_terminal_stderr() {
         stderr.lines().any(|l| l.contains("skipped image cut.png")),
         "{stderr}"
     );
+}
+
+/// `tiepoint match` with the given track strategy (the other settings as `run_match`).
+fn run_match_tracks(db: &Path, images: &Path, tracks: &str, extra: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tiepoint"))
+        .arg("match")
+        .arg("--database_path")
+        .arg(db)
+        .arg("--image_path")
+        .arg(images)
+        .args(["--max_image_size", "256", "--rotation", "none"])
+        .args(["--tracks", tracks])
+        .args(extra)
+        .output()
+        .expect("spawning tiepoint")
+}
+
+fn assert_exit(out: &Output, code: i32) -> String {
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(code), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    stderr
+}
+
+#[test]
+fn adding_images_to_a_matched_database_needs_no_overwrite() {
+    // Images are added to a folder tiepoint already matched (track connection: the
+    // old images' keypoints change too). The rerun replaces tiepoint's own keypoints
+    // in one transaction and ends with what one run over all the images writes.
+    if weights().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let crops = scene_crops(41, 5);
+    let (grown, all) = (dir.path().join("grown"), dir.path().join("all"));
+    std::fs::create_dir(&grown).unwrap();
+    std::fs::create_dir(&all).unwrap();
+    for (k, c) in crops.iter().enumerate() {
+        c.save(all.join(format!("im_{k:02}.png"))).unwrap();
+        if k < 3 {
+            c.save(grown.join(format!("im_{k:02}.png"))).unwrap();
+        }
+    }
+    let db = dir.path().join("grown.db");
+    assert_exit(&run_match_tracks(&db, &grown, "connect", &[]), 0);
+    assert_eq!(image_names_with_keypoints(&db).len(), 3);
+    for k in 3..5 {
+        crops[k].save(grown.join(format!("im_{k:02}.png"))).unwrap();
+    }
+    let stderr = assert_exit(&run_match_tracks(&db, &grown, "connect", &[]), 0);
+    assert!(stderr.contains("3 from the match store"), "{stderr}");
+
+    let reference = dir.path().join("all.db");
+    assert_exit(&run_match_tracks(&reference, &all, "connect", &[]), 0);
+    assert_integrity_ok(&db);
+    assert_complete_pairs(&db);
+    assert_same_tables(
+        &dump_tables(&reference),
+        &dump_tables(&db),
+        "3 images then 2 more vs 5 at once",
+    );
+    assert_colmap_reads(&db);
+}
+
+#[test]
+fn keypoints_tiepoint_did_not_write_stop_the_run_and_change_nothing() {
+    if weights().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    for (k, c) in scene_crops(43, 3).iter().enumerate() {
+        c.save(images.join(format!("im_{k:02}.png"))).unwrap();
+    }
+
+    // (1) A database whose image im_01.png has keypoints of another program (as
+    // COLMAP's feature extractor leaves them).
+    let foreign = dir.path().join("foreign.db");
+    {
+        let mut db = Database::create(&foreign).unwrap();
+        let mut w = db.writer(false).unwrap();
+        for k in 0..3 {
+            let camera_id = w
+                .add_camera(&CameraRecord {
+                    camera_id: 0,
+                    model: CameraModel::SimpleRadial,
+                    width: u64::from(W),
+                    height: u64::from(H),
+                    params: vec![307.2, 128.0, 96.0, 0.0],
+                    prior_focal_length: false,
+                })
+                .unwrap();
+            let (id, _) = w
+                .add_image(&ImageRecord {
+                    image_id: 0,
+                    name: format!("im_{k:02}.png"),
+                    camera_id,
+                    priors: None,
+                })
+                .unwrap();
+            if k == 1 {
+                w.write_keypoints(
+                    id,
+                    &Keypoints::from_xy(&[[10.5, 20.5], [30.5, 40.5], [50.5, 60.5]]),
+                )
+                .unwrap();
+            }
+        }
+        w.commit().unwrap();
+    }
+    let before = dump_tables(&foreign);
+    let stderr = assert_exit(&run_match(&foreign, &images, &[]), 2);
+    assert!(
+        stderr.contains("im_01.png")
+            && stderr.contains("did not write")
+            && stderr.contains("--overwrite")
+            && stderr.contains(foreign.to_str().unwrap()),
+        "{stderr}"
+    );
+    assert_same_tables(&before, &dump_tables(&foreign), "refused run");
+    // With --overwrite the user's choice is done.
+    assert_exit(&run_match(&foreign, &images, &["--overwrite"]), 0);
+    assert_eq!(image_names_with_keypoints(&foreign).len(), 3);
+
+    // (2) A database tiepoint matched whose keypoints of im_02.png another program
+    // changed since: refused too, naming that image only.
+    let edited = dir.path().join("edited.db");
+    assert_exit(&run_match(&edited, &images, &[]), 0);
+    {
+        let mut db = Database::open(&edited).unwrap();
+        let id = db.image_by_name("im_02.png").unwrap().unwrap().image_id;
+        let old = db.keypoints(id).unwrap().unwrap();
+        let moved: Vec<[f32; 2]> = (0..old.rows())
+            .map(|i| {
+                let p = old.xy(i).unwrap();
+                [p[0] + 0.25, p[1]]
+            })
+            .collect();
+        let mut w = db.writer(true).unwrap();
+        w.write_keypoints(id, &Keypoints::from_xy(&moved)).unwrap();
+        w.commit().unwrap();
+    }
+    // A new image makes the rerun write.
+    scene_crops(43, 4)[3]
+        .save(images.join("im_03.png"))
+        .unwrap();
+    let before = dump_tables(&edited);
+    let stderr = assert_exit(&run_match(&edited, &images, &[]), 2);
+    assert!(
+        stderr.contains("image im_02.png") && !stderr.contains("im_00.png"),
+        "{stderr}"
+    );
+    assert_same_tables(&before, &dump_tables(&edited), "refused rerun");
+    assert_integrity_ok(&edited);
+}
+
+/// `src` (any image file) converted to a CMYK JPEG at `dst` by Pillow (Debian's
+/// python3-pil under /usr/bin/python3: the `image` crate writes no CMYK). `None` when
+/// Pillow is missing outside CI.
+fn cmyk_jpeg(src: &Path, dst: &Path) -> Option<()> {
+    let script = "import sys\nfrom PIL import Image\n\
+                  im = Image.open(sys.argv[1]).convert('CMYK')\n\
+                  assert im.mode == 'CMYK'\n\
+                  im.save(sys.argv[2], 'JPEG', quality=95)\n";
+    match Command::new("/usr/bin/python3")
+        .arg("-c")
+        .arg(script)
+        .arg(src)
+        .arg(dst)
+        .output()
+    {
+        Ok(out) if out.status.success() => Some(()),
+        Ok(out) => {
+            support::missing(
+                &format!(
+                    "Pillow under /usr/bin/python3 ({})",
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ),
+                "apt-get install -y python3-pil",
+            );
+            None
+        }
+        Err(e) => {
+            support::missing(
+                &format!("/usr/bin/python3 ({e})"),
+                "apt-get install -y python3 python3-pil",
+            );
+            None
+        }
+    }
+}
+
+#[test]
+fn cmyk_jpeg_is_decoded_like_its_rgb_twin() {
+    // The `image` crate (zune-jpeg) converts a 4-component JPEG to RGB. Checked two
+    // ways: its grey equals the RGB source's within JPEG loss (an inverted or
+    // channel-swapped conversion would not), and `tiepoint match` matches it against
+    // the same picture as PNG with the identity (median offset below 0.5 px).
+    if weights().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    let crops = scene_crops(47, 2);
+    crops[0].save(images.join("twin.png")).unwrap();
+    crops[1].save(images.join("other.png")).unwrap();
+    if cmyk_jpeg(&images.join("twin.png"), &images.join("cmyk.jpg")).is_none() {
+        return;
+    }
+    let bytes = std::fs::read(images.join("cmyk.jpg")).unwrap();
+    // SOF0 with 4 components: the file really is CMYK.
+    let sof = bytes
+        .windows(2)
+        .position(|w| w == [0xFF, 0xC0])
+        .expect("a baseline JPEG");
+    assert_eq!(bytes[sof + 9], 4, "components of the JPEG");
+
+    let decoded = image::open(images.join("cmyk.jpg"))
+        .expect("the image crate decodes CMYK")
+        .to_luma8();
+    let source = image::DynamicImage::ImageRgb8(crops[0].clone()).to_luma8();
+    let mean_diff = decoded
+        .pixels()
+        .zip(source.pixels())
+        .map(|(a, b)| (f64::from(a[0]) - f64::from(b[0])).abs())
+        .sum::<f64>()
+        / f64::from(W * H);
+    eprintln!("CMYK JPEG: mean |grey - source grey| = {mean_diff:.2} levels");
+    assert!(
+        mean_diff < 6.0,
+        "CMYK decoded wrong: mean grey difference {mean_diff}"
+    );
+
+    let db = dir.path().join("db.db");
+    let out = run_match(&db, &images, &[]);
+    assert_exit(&out, 0);
+    let dbr = Database::open_read_only(&db).unwrap();
+    let id = |n: &str| dbr.image_by_name(n).unwrap().unwrap().image_id;
+    let (twin, cmyk) = (id("twin.png"), id("cmyk.jpg"));
+    let geo = dbr
+        .all_two_view_geometries()
+        .unwrap()
+        .into_iter()
+        .find(|(p, _)| *p == (twin.min(cmyk), twin.max(cmyk)))
+        .expect("the twin pair is written")
+        .1;
+    let (ka, kb) = (
+        dbr.keypoints(twin.min(cmyk)).unwrap().unwrap(),
+        dbr.keypoints(twin.max(cmyk)).unwrap().unwrap(),
+    );
+    let mut offsets: Vec<f32> = geo
+        .inlier_matches
+        .iter()
+        .map(|[i, j]| {
+            let (a, b) = (ka.xy(*i as usize).unwrap(), kb.xy(*j as usize).unwrap());
+            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+        })
+        .collect();
+    offsets.sort_by(f32::total_cmp);
+    let median = offsets
+        .get(offsets.len() / 2)
+        .copied()
+        .unwrap_or(f32::INFINITY);
+    eprintln!(
+        "twin pair: {} inliers, median offset {median:.3} px",
+        offsets.len()
+    );
+    assert!(offsets.len() >= 100, "{} inliers", offsets.len());
+    assert!(median < 0.5, "median offset {median} px");
 }

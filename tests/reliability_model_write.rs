@@ -5,6 +5,7 @@
 //! either absent / the previous model, or the complete new model — never a partial
 //! one — and a rerun must succeed despite any hidden temporary sibling left behind.
 mod model_support;
+mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

@@ -16,9 +16,12 @@
 //! Needs `colmap` (`apt-get install -y colmap`, or `bash colmap_scripts/setup.sh`):
 //! when it is missing the mapper test fails under `CI=true` and otherwise prints a
 //! notice and returns.
-use std::path::{Path, PathBuf};
+mod support;
+
+use std::path::Path;
 use std::process::Command;
 
+use support::{analyzer_value, colmap, path_str as s, run_colmap_text as colmap_run};
 use tiepoint::colmap::database::{CameraRecord, Database, ImageRecord, TwoViewConfig};
 use tiepoint::colmap::CameraModel;
 use tiepoint::synthetic::{CameraSpec, Scene, SceneOptions};
@@ -26,55 +29,6 @@ use tiepoint::tracks::{
     apply, write_tracked, PairMatches, TrackStats, TrackStrategy, VerifyOptions,
 };
 use tiepoint::util::rng::Rng;
-
-fn colmap() -> Option<PathBuf> {
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|p| p.join("colmap"))
-            .find(|p| p.is_file())
-    });
-    match found {
-        Some(p) => Some(p),
-        None if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("colmap is not installed (apt-get install -y colmap); CI=true requires it")
-        }
-        None => {
-            eprintln!("notice: colmap not found on PATH; skipping this test (set CI=true to fail)");
-            None
-        }
-    }
-}
-
-fn colmap_run(colmap: &Path, args: &[&str]) -> String {
-    let out = Command::new(colmap)
-        .args(args)
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .output()
-        .expect("spawning colmap");
-    let text =
-        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
-    assert!(
-        out.status.success(),
-        "colmap {args:?} failed ({}):\n{text}",
-        out.status
-    );
-    text
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("UTF-8 test path")
-}
-
-fn analyzer_value(text: &str, label: &str) -> f64 {
-    let line = text
-        .lines()
-        .find(|l| l.trim_start().starts_with(label))
-        .unwrap_or_else(|| panic!("no `{label}` in model_analyzer output:\n{text}"));
-    let value = line[line.find(label).map(|i| i + label.len()).unwrap_or(0)..]
-        .trim()
-        .trim_end_matches("px");
-    value.parse().unwrap_or_else(|e| panic!("`{line}`: {e}"))
-}
 
 /// The default scene with distortion-free cameras: the fundamental matrix then
 /// models the pairs exactly, so RANSAC at 1 px keeps the jittered matches.

@@ -16,27 +16,17 @@
 //! When they are missing the test fails under `CI=true` and otherwise prints a
 //! notice and returns.
 
-use std::path::{Path, PathBuf};
+mod support;
+
+use std::path::Path;
 
 use tiepoint::matcher::network::{StateDict, XFeat, DESC_DIM};
 use tiepoint::matcher::preprocess::GrayImage32;
-use tiepoint::matcher::weights_path::resolve_weights;
 
 const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/xfeat");
 const REL_TOL: f32 = 1e-4;
 
-fn weights() -> Option<PathBuf> {
-    match resolve_weights(None) {
-        Ok(p) => Some(p),
-        Err(e) => {
-            if std::env::var("CI").as_deref() == Ok("true") {
-                panic!("CI=true and the XFeat weights are missing: {e}");
-            }
-            eprintln!("notice: skipping the XFeat golden test: {e}");
-            None
-        }
-    }
-}
+use support::weights;
 
 fn read_f32(name: &str, len: usize) -> Vec<f32> {
     let path = Path::new(FIXTURES).join(name);

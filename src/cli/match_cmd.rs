@@ -16,7 +16,10 @@
 //!
 //! Rerunning: pairs in the match store are read, not recomputed (unless
 //! `--overwrite`). When nothing was computed and the database already holds every
-//! pair's matches, the database is left as it is.
+//! pair's matches, the database is left as it is. Adding images to a matched
+//! database needs no `--overwrite`: keypoints tiepoint wrote (its ledger,
+//! `matcher::ledger`) are replaced in the one transaction; keypoints anybody else wrote
+//! stop the run (exit 2, the database untouched) unless `--overwrite`.
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -28,6 +31,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::Outcome;
 use crate::colmap::database::{CameraRecord, Database, ImageRecord};
 use crate::colmap::CameraModel;
+use crate::matcher::ledger::Ledger;
 use crate::matcher::network::xfeat::XFeat;
 use crate::matcher::pairs::{make_pairs, PairImage, PairSpec};
 use crate::matcher::pipeline::{
@@ -221,6 +225,11 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
 
     // Database, cameras, images.
     let mut db = Database::open_or_create(&args.database_path)?;
+    let store_root = args
+        .cache_path
+        .clone()
+        .unwrap_or_else(|| MatchStore::default_root(&args.database_path));
+    Ledger::open(&store_root)?.check_names(&db, &names, args.overwrite)?;
     // Images the database holds whose files are not in the folder are named.
     for image in db.images()? {
         if names.binary_search(&image.name).is_err() {
@@ -346,10 +355,6 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         .rotation_scoring_size
         .unwrap_or_else(|| default_scoring_size(args.max_image_size))
         .min(args.max_image_size);
-    let store_root = args
-        .cache_path
-        .clone()
-        .unwrap_or_else(|| MatchStore::default_root(&args.database_path));
     let store = MatchStore::open(&store_root, hash)?;
     let settings = pair_settings(&options);
     let sources: Vec<ImageSource> = registered
@@ -460,8 +465,16 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         );
     } else {
         let tracked = apply(strategy, &all_pairs)?;
-        let summary = write_tracked(&mut db, &tracked, &VerifyOptions::default(), args.overwrite)
+        // Keypoints tiepoint wrote earlier may be replaced (images added), others not.
+        let names: BTreeMap<u32, String> = registered
+            .iter()
+            .map(|r| (r.image_id, r.name.clone()))
+            .collect();
+        let mut ledger = Ledger::open(store.root())?;
+        let replace = ledger.before_write(&db, &names, &tracked.keypoints, args.overwrite)?;
+        let summary = write_tracked(&mut db, &tracked, &VerifyOptions::default(), replace)
             .with_context(|| format!("writing {}", args.database_path.display()))?;
+        ledger.after_write(&names, &tracked.keypoints)?;
         let inliers: usize = summary.verifications.iter().map(|v| v.num_inliers()).sum();
         eprintln!(
             "wrote {} keypoints of {} images, {} pairs, {} verified matches ({:.1} per pair)",

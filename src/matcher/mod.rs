@@ -13,6 +13,7 @@
 //! not L2-normalised).
 pub mod coarse;
 pub mod fine;
+pub mod ledger;
 pub mod network;
 pub mod pairs;
 pub mod pipeline;

@@ -1,65 +1,16 @@
-//! Shared helpers of the `model_*` tests: locating the real `colmap` binary, running
-//! it and tiepoint's binary, and a seeded hand-made sparse model.
-//!
-//! `colmap` is Debian's COLMAP 3.8 (`apt-get update && apt-get install -y colmap`).
-//! When it is missing the tests fail under `CI=true` and otherwise print a notice and
-//! return.
+//! Shared helpers of the `model_*` tests: a seeded hand-made sparse model; locating
+//! and running `colmap` and tiepoint's binary come from `tests/support` (re-exported
+//! here; a test binary using this module declares `mod support;` too), with its CI
+//! rule: a missing `colmap` fails under `CI=true`, else a notice and return.
 #![allow(dead_code)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+#[allow(unused_imports)]
+pub use crate::support::{colmap, path_str, run_colmap, tiepoint};
 
 use tiepoint::colmap::{
     Camera, CameraModel, Image, Point2D, Point3D, Reconstruction, TrackElement,
 };
 use tiepoint::util::rng::Rng;
-
-/// The `colmap` binary, or `None` (after a notice) when it is missing outside CI.
-pub fn colmap() -> Option<PathBuf> {
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|p| p.join("colmap"))
-            .find(|p| p.is_file())
-    });
-    match found {
-        Some(p) => Some(p),
-        None if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("colmap is not installed (apt-get install -y colmap); CI=true requires it")
-        }
-        None => {
-            eprintln!("notice: colmap not found on PATH; skipping this test (set CI=true to fail)");
-            None
-        }
-    }
-}
-
-/// Runs `colmap ARGS` headless and returns its output; panics with the log on failure.
-pub fn run_colmap(colmap: &Path, args: &[&str]) -> Output {
-    let out = Command::new(colmap)
-        .args(args)
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .output()
-        .expect("spawning colmap");
-    assert!(
-        out.status.success(),
-        "colmap {args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// Runs tiepoint's binary with `args`.
-pub fn tiepoint(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_tiepoint"))
-        .args(args)
-        .output()
-        .expect("spawning tiepoint")
-}
-
-pub fn path_str(p: &Path) -> &str {
-    p.to_str().expect("test paths are UTF-8")
-}
 
 /// Distortion parameters used for each COLMAP 3.8 model in the tests: moderate,
 /// so that every point stays well inside the image and undistortion is well posed.

@@ -199,7 +199,7 @@ pub fn scene_crops(seed: u64, count: usize) -> Vec<RgbImage> {
         .collect()
 }
 
-fn jpeg_bytes(img: &RgbImage) -> Vec<u8> {
+pub fn jpeg_bytes(img: &RgbImage) -> Vec<u8> {
     let mut out = std::io::Cursor::new(Vec::new());
     img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
     out.into_inner()

@@ -1,20 +1,26 @@
 //! Errors of the database layer: each names the database file and, where there is
 //! one, the table and row (image id, pair) concerned.
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use rusqlite::ErrorCode;
 
 /// Everything that can go wrong reading or writing a COLMAP database.
 #[derive(Debug, thiserror::Error)]
 pub enum DatabaseError {
-    /// Another connection held the write lock (or, outside WAL mode, any lock) for
-    /// longer than the busy timeout.
+    /// Another connection held the write lock (or, outside WAL mode, any lock).
+    /// `waited` is how long this call actually waited, where it was measured (SQLite
+    /// can report a lock at once, without using the busy timeout).
     #[error(
-        "database {path} is locked by another process (waited {waited:?}); \
-         close the other program using it (COLMAP GUI, a running matcher) and retry"
+        "database {path} is locked by another process ({}); \
+         close the other program using it (COLMAP GUI, a running matcher) and retry",
+        describe_wait(.waited, .busy_timeout)
     )]
-    Locked { path: PathBuf, waited: Duration },
+    Locked {
+        path: PathBuf,
+        waited: Option<Duration>,
+        busy_timeout: Duration,
+    },
 
     /// An SQLite failure that is not a lock.
     #[error("database {path}: {context}: {source}")]
@@ -65,6 +71,18 @@ pub enum DatabaseError {
     },
 }
 
+/// The wait of a [`DatabaseError::Locked`], as it was.
+fn describe_wait(waited: &Option<Duration>, busy_timeout: &Duration) -> String {
+    match waited {
+        Some(w) => format!(
+            "gave up after {:.1} s, busy timeout {:.1} s",
+            w.as_secs_f64(),
+            busy_timeout.as_secs_f64()
+        ),
+        None => format!("busy timeout {:.1} s", busy_timeout.as_secs_f64()),
+    }
+}
+
 /// Where an error happened: the database file and its busy timeout.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Ctx<'a> {
@@ -73,13 +91,35 @@ pub(crate) struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    /// Wraps an SQLite error; lock and busy errors become [`DatabaseError::Locked`].
+    /// Wraps an SQLite error; lock and busy errors become [`DatabaseError::Locked`]
+    /// (how long it waited unknown).
     pub(crate) fn err(&self, context: &str, source: rusqlite::Error) -> DatabaseError {
+        self.wrap(context, source, None)
+    }
+
+    /// [`Ctx::err`] for a call that began at `started`: a lock error says how long it
+    /// waited.
+    pub(crate) fn err_since(
+        &self,
+        context: &str,
+        source: rusqlite::Error,
+        started: Instant,
+    ) -> DatabaseError {
+        self.wrap(context, source, Some(started.elapsed()))
+    }
+
+    fn wrap(
+        &self,
+        context: &str,
+        source: rusqlite::Error,
+        waited: Option<Duration>,
+    ) -> DatabaseError {
         match source.sqlite_error_code() {
             Some(ErrorCode::DatabaseBusy) | Some(ErrorCode::DatabaseLocked) => {
                 DatabaseError::Locked {
                     path: self.path.to_path_buf(),
-                    waited: self.busy_timeout,
+                    waited,
+                    busy_timeout: self.busy_timeout,
                 }
             }
             _ => DatabaseError::Sqlite {

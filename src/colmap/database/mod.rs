@@ -19,7 +19,8 @@
 //!   the geometry as COLMAP 3.8 does ([`TwoViewGeometry::inverted`]), so data always
 //!   comes back oriented as asked.
 //! - A second writer waits up to the busy timeout (10 s by default) and then fails
-//!   with [`DatabaseError::Locked`], naming the file. Every decoded blob is checked
+//!   with [`DatabaseError::Locked`], naming the file and, for starting and committing
+//!   a write, how long it really waited (SQLite may report a lock at once). Every decoded blob is checked
 //!   against its `rows`/`cols`; a disagreement is [`DatabaseError::Corrupt`] naming the
 //!   table and row, never a panic or an oversized allocation.
 //!

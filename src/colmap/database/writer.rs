@@ -63,9 +63,11 @@ fn opt_blob(bytes: Option<Vec<u8>>) -> Value {
 
 impl<'a> Writer<'a> {
     pub(crate) fn begin(db: &'a mut Database, overwrite: bool) -> Result<Self> {
-        db.conn()
-            .execute_batch("BEGIN IMMEDIATE")
-            .map_err(|e| db.ctx().err("starting a write transaction", e))?;
+        let started = std::time::Instant::now();
+        db.conn().execute_batch("BEGIN IMMEDIATE").map_err(|e| {
+            db.ctx()
+                .err_since("starting a write transaction", e, started)
+        })?;
         Ok(Self {
             db,
             overwrite,
@@ -87,10 +89,15 @@ impl<'a> Writer<'a> {
     /// Commits the current batch and starts the next one.
     pub fn commit_batch(&mut self) -> Result<()> {
         self.commit_inner()?;
+        let started = std::time::Instant::now();
         self.db
             .conn()
             .execute_batch("BEGIN IMMEDIATE")
-            .map_err(|e| self.db.ctx().err("starting a write transaction", e))?;
+            .map_err(|e| {
+                self.db
+                    .ctx()
+                    .err_since("starting a write transaction", e, started)
+            })?;
         self.open = true;
         Ok(())
     }
@@ -102,12 +109,13 @@ impl<'a> Writer<'a> {
     }
 
     fn commit_inner(&mut self) -> Result<()> {
+        let started = std::time::Instant::now();
         match self.db.conn().execute_batch("COMMIT") {
             Ok(()) => {
                 self.open = false;
                 Ok(())
             }
-            Err(e) => Err(self.db.ctx().err("committing", e)),
+            Err(e) => Err(self.db.ctx().err_since("committing", e, started)),
         }
     }
 
