@@ -356,16 +356,34 @@ fn gpu_fine_logits_and_offsets_match_cpu() {
 }
 
 #[test]
-fn device_choice_parses_and_gpu_resolves_to_an_adapter() {
+fn device_choice_parses_gpu_takes_the_adapter_and_auto_only_a_hardware_one() {
     assert_eq!("CPU".parse::<gpu::Device>(), Ok(gpu::Device::Cpu));
     assert_eq!("auto".parse::<gpu::Device>(), Ok(gpu::Device::Auto));
     assert!("tpu".parse::<gpu::Device>().is_err());
-    let _ = ctx();
-    let (backend, note) = gpu::select(gpu::Device::Auto).expect("select");
-    assert!(
-        matches!(backend, gpu::Backend::Gpu(_)),
-        "auto fell back to the CPU: {note:?}"
-    );
+    let software = ctx().adapter().is_software();
+    // `gpu` takes any adapter, software ones too.
+    let (backend, note) = gpu::select(gpu::Device::Gpu).expect("select gpu");
+    assert!(matches!(backend, gpu::Backend::Gpu(_)) && note.is_none());
+    // `auto` takes a hardware adapter; beside a software one only, it runs the CPU
+    // path and names the adapter it passed over.
+    let (backend, note) = gpu::select(gpu::Device::Auto).expect("select auto");
+    if software {
+        assert!(
+            matches!(backend, gpu::Backend::Cpu),
+            "{}",
+            backend.describe()
+        );
+        let note = note.expect("auto says why it runs on the CPU");
+        assert!(
+            note.contains("software") && note.contains(&ctx().adapter().name),
+            "{note}"
+        );
+    } else {
+        assert!(
+            matches!(backend, gpu::Backend::Gpu(_)),
+            "auto fell back to the CPU beside a hardware GPU: {note:?}"
+        );
+    }
     eprintln!("auto resolved to {}", backend.describe());
     assert!(matches!(
         gpu::select(gpu::Device::Cpu).expect("cpu"),
