@@ -16,6 +16,8 @@
 //! notice and returns. Inputs are 256×192 so that software Vulkan takes seconds.
 #![cfg(feature = "gpu")]
 
+mod support;
+
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -25,7 +27,6 @@ use tiepoint::matcher::coarse::{self, CoarseMatch, CoarseOptions};
 use tiepoint::matcher::fine::{decode_offset, FineOptions};
 use tiepoint::matcher::network::{StateDict, XFeat, DESC_DIM};
 use tiepoint::matcher::preprocess::GrayImage32;
-use tiepoint::matcher::weights_path::resolve_weights;
 use tiepoint::util::rng::Rng;
 
 const REL_TOL: f64 = 1e-3;
@@ -46,19 +47,6 @@ fn ctx() -> &'static GpuContext {
     ctx
 }
 
-fn weights() -> Option<PathBuf> {
-    match resolve_weights(None) {
-        Ok(p) => Some(p),
-        Err(e) => {
-            if std::env::var("CI").as_deref() == Ok("true") {
-                panic!("CI=true and the XFeat weights are missing: {e}");
-            }
-            eprintln!("notice: skipping (XFeat weights missing): {e}");
-            None
-        }
-    }
-}
-
 struct Networks {
     sd: StateDict,
     cpu: XFeat,
@@ -67,7 +55,7 @@ struct Networks {
 fn networks() -> Option<&'static Networks> {
     static NETS: OnceLock<Option<Networks>> = OnceLock::new();
     NETS.get_or_init(|| {
-        let path = weights()?;
+        let path = support::weights()?;
         let sd = StateDict::load(&path).expect("weights load");
         let cpu = XFeat::from_state_dict(&sd).expect("weights parse");
         Some(Networks { sd, cpu })
@@ -368,16 +356,34 @@ fn gpu_fine_logits_and_offsets_match_cpu() {
 }
 
 #[test]
-fn device_choice_parses_and_gpu_resolves_to_an_adapter() {
+fn device_choice_parses_gpu_takes_the_adapter_and_auto_only_a_hardware_one() {
     assert_eq!("CPU".parse::<gpu::Device>(), Ok(gpu::Device::Cpu));
     assert_eq!("auto".parse::<gpu::Device>(), Ok(gpu::Device::Auto));
     assert!("tpu".parse::<gpu::Device>().is_err());
-    let _ = ctx();
-    let (backend, note) = gpu::select(gpu::Device::Auto).expect("select");
-    assert!(
-        matches!(backend, gpu::Backend::Gpu(_)),
-        "auto fell back to the CPU: {note:?}"
-    );
+    let software = ctx().adapter().is_software();
+    // `gpu` takes any adapter, software ones too.
+    let (backend, note) = gpu::select(gpu::Device::Gpu).expect("select gpu");
+    assert!(matches!(backend, gpu::Backend::Gpu(_)) && note.is_none());
+    // `auto` takes a hardware adapter; beside a software one only, it runs the CPU
+    // path and names the adapter it passed over.
+    let (backend, note) = gpu::select(gpu::Device::Auto).expect("select auto");
+    if software {
+        assert!(
+            matches!(backend, gpu::Backend::Cpu),
+            "{}",
+            backend.describe()
+        );
+        let note = note.expect("auto says why it runs on the CPU");
+        assert!(
+            note.contains("software") && note.contains(&ctx().adapter().name),
+            "{note}"
+        );
+    } else {
+        assert!(
+            matches!(backend, gpu::Backend::Gpu(_)),
+            "auto fell back to the CPU beside a hardware GPU: {note:?}"
+        );
+    }
     eprintln!("auto resolved to {}", backend.describe());
     assert!(matches!(
         gpu::select(gpu::Device::Cpu).expect("cpu"),

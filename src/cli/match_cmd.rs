@@ -16,7 +16,10 @@
 //!
 //! Rerunning: pairs in the match store are read, not recomputed (unless
 //! `--overwrite`). When nothing was computed and the database already holds every
-//! pair's matches, the database is left as it is.
+//! pair's matches, the database is left as it is. Adding images to a matched
+//! database needs no `--overwrite`: keypoints tiepoint wrote (its ledger,
+//! `matcher::ledger`) are replaced in the one transaction; keypoints anybody else wrote
+//! stop the run (exit 2, the database untouched) unless `--overwrite`.
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -28,6 +31,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use super::Outcome;
 use crate::colmap::database::{CameraRecord, Database, ImageRecord};
 use crate::colmap::CameraModel;
+use crate::matcher::ledger::Ledger;
 use crate::matcher::network::xfeat::XFeat;
 use crate::matcher::pairs::{make_pairs, PairImage, PairSpec};
 use crate::matcher::pipeline::{
@@ -135,6 +139,10 @@ pub struct MatchArgs {
     /// Recompute pairs in the match store and replace rows in the database.
     #[arg(long = "overwrite")]
     pub overwrite: bool,
+    /// Where the network and matching run: cpu, gpu, or auto (a hardware GPU when
+    /// one opens, else the CPU). Built without the `gpu` feature: cpu only.
+    #[arg(long = "device", value_enum, default_value = "auto")]
+    pub device: super::device::DeviceArg,
     /// The colmap binary for --verify colmap.
     #[arg(
         long = "colmap_path",
@@ -218,6 +226,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
     let net = XFeat::load(&weights)
         .with_context(|| format!("loading the XFeat weights {}", weights.display()))?;
     let hash = weights_hash(&weights)?;
+    let device = super::device::open(args.device, &weights)?;
     if !args.image_path.is_dir() {
         bail!("--image_path {} is not a folder", args.image_path.display());
     }
@@ -229,6 +238,11 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
 
     // Database, cameras, images.
     let mut db = Database::open_or_create(&args.database_path)?;
+    let store_root = args
+        .cache_path
+        .clone()
+        .unwrap_or_else(|| MatchStore::default_root(&args.database_path));
+    Ledger::open(&store_root)?.check_names(&db, &names, args.overwrite)?;
     // Images the database holds whose files are not in the folder are named.
     for image in db.images()? {
         if names.binary_search(&image.name).is_err() {
@@ -355,10 +369,6 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         .unwrap_or_else(|| default_scoring_size(args.max_image_size))
         .min(args.max_image_size);
     options.identity_accept_fraction = args.rotation_accept_fraction;
-    let store_root = args
-        .cache_path
-        .clone()
-        .unwrap_or_else(|| MatchStore::default_root(&args.database_path));
     let store = MatchStore::open(&store_root, hash)?;
     let settings = pair_settings(&options);
     let sources: Vec<ImageSource> = registered
@@ -368,7 +378,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             path: args.image_path.join(&r.name),
         })
         .collect();
-    let extractor = Extractor::new(&net, sources, Some(&store));
+    let extractor = device.attach(Extractor::new(&net, sources, Some(&store)));
     let progress = ProgressBar::new(pair_list.pairs.len() as u64);
     progress.set_style(
         ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} pairs, {elapsed} {msg}")
@@ -471,9 +481,17 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         );
     } else {
         let tracked = apply(strategy, &all_pairs)?;
+        // Keypoints tiepoint wrote earlier may be replaced (images added), others not.
+        let names: BTreeMap<u32, String> = registered
+            .iter()
+            .map(|r| (r.image_id, r.name.clone()))
+            .collect();
+        let mut ledger = Ledger::open(store.root())?;
+        let replace = ledger.before_write(&db, &names, &tracked.keypoints, args.overwrite)?;
         if args.verify == VerifyMode::Colmap {
-            let summary = write_raw_matches(&mut db, &tracked, args.overwrite)
+            let summary = write_raw_matches(&mut db, &tracked, replace)
                 .with_context(|| format!("writing {}", args.database_path.display()))?;
+            ledger.after_write(&names, &tracked.keypoints)?;
             eprintln!(
                 "wrote {} keypoints of {} images and the raw matches of {} pairs",
                 summary.keypoints,
@@ -489,8 +507,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
                 Outcome::Done
             });
         }
-        let summary = write_tracked(&mut db, &tracked, &VerifyOptions::default(), args.overwrite)
+        let summary = write_tracked(&mut db, &tracked, &VerifyOptions::default(), replace)
             .with_context(|| format!("writing {}", args.database_path.display()))?;
+        ledger.after_write(&names, &tracked.keypoints)?;
         let inliers: usize = summary.verifications.iter().map(|v| v.num_inliers()).sum();
         eprintln!(
             "wrote {} keypoints of {} images, {} pairs, {} verified matches ({:.1} per pair)",
