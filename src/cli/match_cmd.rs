@@ -1,9 +1,9 @@
 //! `tiepoint match`: detector-free matches of an image folder into a COLMAP database.
 //!
 //! Steps: find the images (non-image files skipped); create the database, cameras and
-//! images that are missing (COLMAP's defaults: SIMPLE_RADIAL, focal 1.2·max(w, h) — no
-//! EXIF focal is read — principal point at the centre, one camera per image unless
-//! `--single_camera`); choose the pairs; match each pair not yet in the match store
+//! images that are missing (COLMAP's defaults: SIMPLE_RADIAL, the EXIF focal prior of
+//! `matcher::exif` when a JPEG has one, else 1.2·max(w, h); principal point at the
+//! centre, one camera per image unless `--single_camera`); choose the pairs; match each pair not yet in the match store
 //! (`matcher::pipeline`, features cached per image so each image and orientation runs
 //! through the network once); then the track strategy and the one writer of
 //! `tracks::writer` verify and write keypoints, matches and two-view geometries in one
@@ -289,7 +289,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
                     id
                 }
                 _ => {
-                    let focal = 1.2 * f64::from(size[0].max(size[1]));
+                    let exif_focal =
+                        crate::matcher::exif::focal_length_prior(&path, size[0], size[1]);
+                    let focal = exif_focal.unwrap_or(1.2 * f64::from(size[0].max(size[1])));
                     let params = model
                         .initialize_params(focal, u64::from(size[0]), u64::from(size[1]))
                         .with_context(|| format!("camera model {}", model.name()))?;
@@ -299,7 +301,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
                         width: u64::from(size[0]),
                         height: u64::from(size[1]),
                         params,
-                        prior_focal_length: false,
+                        prior_focal_length: exif_focal.is_some(),
                     })?;
                     if args.single_camera {
                         shared_camera = Some((id, size));

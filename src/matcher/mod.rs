@@ -7,11 +7,13 @@
 //! - [`weights_path`]: where the weights are looked for.
 //! - [`coarse`]: dense dual-softmax mutual-nearest-neighbour matching of two grids.
 //! - [`fine`]: decoding the fine head's offsets into bidirectional sub-pixel matches.
+//! - [`exif`]: the EXIF focal length prior of new cameras, read by hand from JPEGs.
 //!
 //! Descriptor layout shared with coarse and fine matching: see
 //! [`network::xfeat`] (cell `(i, j)` at `desc[(i * w8 + j) * 64 ..]`, raw,
 //! not L2-normalised).
 pub mod coarse;
+pub mod exif;
 pub mod fine;
 pub mod network;
 pub mod pairs;

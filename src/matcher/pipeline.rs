@@ -7,22 +7,46 @@
 //! matcher therefore searches the in-plane rotation of B in 45° steps: B's network image
 //! is rotated by `k·45°` (k = 0..7) onto a canvas holding the whole rotated image
 //! ([`Rotation`]), the backbone runs on each rotated copy, and A (never rotated) is
-//! matched against each. The search runs on *scoring* features, the images resized to
-//! [`PipelineOptions::scoring_image_size`] (default half of `max_image_size`, at least
-//! 256 px): a scoring copy has about a quarter of the pixels of a full one (45° copies
-//! sit on a canvas about twice the image's area) and a scoring coarse match about a
-//! sixteenth of the similarities. Measured on Herz-Jesus-P8 (8 images, 28 pairs,
-//! `--max_image_size 1024`, this 2-core machine shared with other work): matching took
-//! 19.4 s without the search, 64.5 s with it at the default scoring size 512 and
-//! 40.3 s at 256, with the same orientation (0°) chosen for every pair and so the same
-//! matches; on graf1 against a 135°-rotated graf3 at 640 px, 15 verified matches
-//! without the search and 320 with it. The
-//! orientation with the most coarse mutual matches wins (ties: the smallest `k`); only
-//! for it is the full-resolution rotated copy computed (cached per image and `k`) and
-//! the full match run. Rotating the image rather than the feature map keeps the
+//! matched against each. Rotating the image rather than the feature map keeps the
 //! descriptors what the network was trained to produce; rotating a 1/8 feature map by
 //! 45° would interpolate descriptors between cells, which the network never saw.
 //! The matcher never looks at file names or metadata to guess a rotation.
+//!
+//! The search is made cheap in three ways:
+//! 1. **Identity first.** The full-size match of the unrotated images is needed in the
+//!    common case anyway, so it runs first; when its mutual matches are at least
+//!    [`PipelineOptions::identity_accept_fraction`] (default 0.1) of the smaller grid's
+//!    cells, the orientation is settled and nothing else runs. Measured at full size
+//!    (`identity_coarse_matches` in the match store's pair records): on the Sacre
+//!    Coeur rotation set (an image against a rotated copy, ~1060 px, ~12,000 cells)
+//!    the unrotated match of a rotated pair had 0.7–9.6 % of the cells (the highest at
+//!    45°, where XFeat still half works, so accepting it would still give a usable
+//!    match), the correct orientation 24–65 %; on Herz-Jesus-P8 every pair had 10.7–67 %
+//!    at 1024 px, and at 1440 px all but the widest pair (8.7 %, which then went through
+//!    the search and kept 0°). The fraction falls with the grid size (a flatter dual
+//!    softmax), so weak wide-baseline pairs pay for a search they do not need; they
+//!    never lose their match to it (step 3).
+//! 2. **Small scoring images.** Otherwise the eight orientations are scored at
+//!    [`PipelineOptions::scoring_image_size`] (default 256 px; each image's scoring
+//!    copies are computed once and cached), the most coarse mutual matches winning
+//!    (ties: the smallest `k`).
+//! 3. **Full-size decision.** When the winner is not the identity, B's full-size copy
+//!    at that orientation is matched and kept only if it has more coarse matches than
+//!    the identity's match already at hand, so a poor choice at 256 px can cost time
+//!    but never replace a better unrotated match.
+//!
+//! Measured on this 2-core machine under heavy shared load, in CPU seconds of the
+//! whole `tiepoint match` run (user + system, `/usr/bin/time`), against the earlier
+//! search (all eight orientations always scored, at half of `max_image_size`):
+//!
+//! | run | no search | earlier search | this search |
+//! |---|---|---|---|
+//! | Herz-Jesus-P8, 28 pairs, 1024 px | 31.6 s | 46.3 s | 31.2 s |
+//! | Sacre Coeur, 3 images × 7 rotated copies, 21 pairs | – | 77.7 s | 49.1 s |
+//!
+//! with identical orientations and matches in both (Herz-Jesus: every pair 0°, AUC@10
+//! 0.951; Sacre Coeur: every pair the true angle, minimum 5,234 verified inliers; all
+//! 70 pairs: minimum 5,312, `colmap_scripts/rotation_bench.sh`).
 //!
 //! # Geometry of a rotated copy
 //! Coordinates here are *corner* coordinates (the first pixel spans `[0, 1]`, its centre
