@@ -49,7 +49,8 @@ fn pair(image_id1: u32, image_id2: u32, n: usize) -> PairMatches {
         confidence: Vec::new(),
     };
     for i in 0..n {
-        let (u, v) = ((i * 37 % 500) as f32 + 70.0, (i * 53 % 380) as f32 + 50.0);
+        // u in [140, 589]: after a disparity of at most 125 px still inside the image.
+        let (u, v) = ((i * 37 % 450) as f32 + 140.0, (i * 53 % 380) as f32 + 50.0);
         let depth = 4.0 + (i % 7) as f32;
         let disparity = 500.0 / depth;
         p.points1.push([u, v]);
