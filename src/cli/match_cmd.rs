@@ -36,7 +36,7 @@ use crate::matcher::pipeline::{
 use crate::matcher::store::{weights_hash, write_atomically, MatchStore};
 use crate::matcher::weights_path::resolve_weights;
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
-use crate::tracks::{TrackStrategy, VerifyOptions};
+use crate::tracks::{TrackStats, TrackStrategy, VerifyOptions};
 
 /// File extensions read as images (lower case).
 pub const IMAGE_EXTENSIONS: &[&str] = &[
@@ -133,6 +133,9 @@ pub struct MatchArgs {
         default_value = "colmap"
     )]
     pub colmap_path: PathBuf,
+    /// Write the track statistics (inliers, fine matches, mean epipolar error) as JSON.
+    #[arg(long = "stats_path", visible_alias = "stats-path")]
+    pub stats_path: Option<PathBuf>,
 }
 
 /// Image files under `root`, relative names with `/`, sorted.
@@ -454,7 +457,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             args.database_path.display()
         );
     } else {
+        let tracks_started = Instant::now();
         let tracked = apply(strategy, &all_pairs)?;
+        let tracks_s = tracks_started.elapsed().as_secs_f64();
         let summary = write_tracked(&mut db, &tracked, &VerifyOptions::default(), args.overwrite)
             .with_context(|| format!("writing {}", args.database_path.display()))?;
         let inliers: usize = summary.verifications.iter().map(|v| v.num_inliers()).sum();
@@ -466,6 +471,13 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             inliers,
             inliers as f64 / summary.verifications.len().max(1) as f64
         );
+        // With --verify colmap these are tiepoint's verification, not COLMAP's.
+        let stats = TrackStats::new(strategy, &tracked, &summary);
+        eprintln!("{stats}\n  strategy time:        {tracks_s:.2} s");
+        if let Some(path) = &args.stats_path {
+            write_atomically(path, stats.to_json().as_bytes())
+                .with_context(|| format!("writing --stats_path {}", path.display()))?;
+        }
         if args.verify == VerifyMode::Colmap {
             drop(db);
             verify_with_colmap(&args, &all_pairs, &registered)?;
