@@ -22,7 +22,8 @@
 #   MAPPER_ARGS    extra `colmap mapper` options, appended (later ones win)
 #   SKIP_REFINE=1  stop after the mapper
 # Exit codes: 0 done; 1 finished but incomplete (match skipped inputs, or the mapper
-# built more than one model); 2 failed.
+# built more than one model); 2 failed; 3 the mapper ran but built no model (no
+# initial image pair: e.g. tracks too fragmented).
 #
 # Mapper options. COLMAP 3.8's defaults are kept, so that rows are comparable with
 # the SIFT baseline (colmap_scripts/sift_baseline.sh runs the mapper with defaults
@@ -147,6 +148,11 @@ if ! "$colmap_bin" mapper --database_path "$database" --image_path "$images" \
     --Mapper.ba_refine_principal_point 0 \
     --Mapper.extract_colors 0 \
     ${MAPPER_ARGS:-} >>"$log" 2>&1; then
+    if grep -q "No good initial image pair found" "$log"; then
+        echo "time mapper: $(seconds_since "$start") s"
+        echo "pipeline.sh: colmap mapper found no initial image pair: no model (the matches do not form tracks it can start from); see $log" >&2
+        exit 3
+    fi
     echo "pipeline.sh: colmap mapper failed; last lines of $log:" >&2
     tail -n 20 "$log" >&2
     exit 2
@@ -154,8 +160,8 @@ fi
 mapper_s=$(seconds_since "$start")
 echo "time mapper: $mapper_s s"
 if [[ ! -d $sparse/0 ]]; then
-    echo "pipeline.sh: the mapper built no model (too few verified pairs?); see $log" >&2
-    exit 2
+    echo "pipeline.sh: the mapper built no model; see $log" >&2
+    exit 3
 fi
 models=$(find "$sparse" -mindepth 1 -maxdepth 1 -type d | wc -l)
 if [[ $models -gt 1 ]]; then

@@ -143,7 +143,7 @@ run_row() {
             --single_camera --max_image_size 1440 --tracks "$row" \
             --cache_path "$workspace/$scene/store") || {
             local rc=$?
-            if [[ $rc -ne 1 ]]; then
+            if [[ $rc -ne 1 && $rc -ne 3 ]]; then
                 printf '%s\n' "$out" >&2
                 echo "strecha_table.sh: $scene / $row failed" >&2
                 exit 2
@@ -155,8 +155,17 @@ run_row() {
     fi
     local models
     models=$(find "$dir/sparse" -mindepth 1 -maxdepth 1 -type d | wc -l)
-    "$tiepoint_bin" eval model --input_path "$dir/sparse/0" --gt_path "$gt" --format json \
-        >"$dir/eval.json" || [[ $? -eq 1 ]]
+    if [[ -d $dir/sparse/0 ]]; then
+        "$tiepoint_bin" eval model --input_path "$dir/sparse/0" --gt_path "$gt" --format json \
+            >"$dir/eval.json" || [[ $? -eq 1 ]]
+    else
+        # No model: the row reports 0 registered images and 0 points.
+        local n_gt
+        n_gt=$(find "$gt" -maxdepth 1 -name '*.camera' | wc -l)
+        jq -n --argjson n "$n_gt" '{gt_images: $n, position_error: {mean: null},
+            statistics: {mean_track_length: null, num_registered_images: 0,
+                         num_points3d: 0, mean_reprojection_error: null}}' >"$dir/eval.json"
+    fi
     jq -n --arg scene "$scene" --arg row "$row" --argjson models "$models" \
         --argjson match_s "${match_s:-null}" --argjson mapper_s "${mapper_s:-null}" \
         --slurpfile m "$dir/match_stats.json" --slurpfile e "$dir/eval.json" \
@@ -181,7 +190,7 @@ for scene in "${scenes[@]}"; do
     for row in "${rows[@]}"; do
         jq -r '
           def f(n): if . == null then "-" else (. * pow(10; n) | round / pow(10; n) | tostring) end;
-          "| \(.scene) | \(.row) | \(.tracks.inliers) | \(.tracks.fine_matches) | \(.tracks.mean_epipolar_error_px | f(3)) | \(.eval.statistics.mean_track_length | f(2)) | \(.eval.statistics.num_registered_images)/\(.eval.gt_images) | \(.eval.statistics.num_points3d) | \(.eval.statistics.mean_reprojection_error | f(3)) | \(.eval.position_error.mean * 1000 | f(1)) | \(.models) | \(.match_s | f(1)) | \(.mapper_s | f(1)) |"
+          "| \(.scene) | \(.row) | \(.tracks.inliers) | \(.tracks.fine_matches) | \(.tracks.mean_epipolar_error_px | f(3)) | \(.eval.statistics.mean_track_length | f(2)) | \(.eval.statistics.num_registered_images)/\(.eval.gt_images) | \(.eval.statistics.num_points3d) | \(.eval.statistics.mean_reprojection_error | f(3)) | \(.eval.position_error.mean | if . == null then null else . * 1000 end | f(1)) | \(.models) | \(.match_s | f(1)) | \(.mapper_s | f(1)) |"
         ' "$workspace/$scene/${row/:/}/row.json"
     done
 done
