@@ -37,12 +37,12 @@
 #                                        are compared on
 #   --Mapper.ba_refine_principal_point 0 the principal point stays at the centre
 #   --Mapper.extract_colors 0            no colour pass over the images (time only)
-# Dense matches give 10x SIFT's 3D points, so the mapper's bundle adjustments are
-# slower than with SIFT; COLMAP's iteration limits bound them.
+# Dense matches give several times SIFT's 3D points, so the mapper's bundle
+# adjustments take longer than with SIFT; COLMAP's iteration limits bound them.
 set -euo pipefail
 
 usage() {
-    sed -n '2,40p' "$0" | sed 's/^# \{0,1\}//'
+    awk 'NR > 1 && !/^#/ { exit } NR > 1' "$0" | sed 's/^# \{0,1\}//'
 }
 
 images=""

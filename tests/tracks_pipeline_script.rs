@@ -1,0 +1,101 @@
+//! `colmap_scripts/pipeline.sh` and `colmap_scripts/strecha_table.sh`: help, usage
+//! errors, and the refusal to touch an existing workspace (the database is left byte
+//! for byte as it was). The full runs need real data and take minutes; they are not
+//! part of the default tests (run the scripts themselves).
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("colmap_scripts")
+        .join(name)
+}
+
+fn run(name: &str, args: &[&Path]) -> Output {
+    Command::new("bash")
+        .arg(script(name))
+        .args(args)
+        .env("TIEPOINT_BIN", env!("CARGO_BIN_EXE_tiepoint"))
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn pipeline_help_and_usage_errors() {
+    let o = run("pipeline.sh", &[Path::new("--help")]);
+    let (out, _) = text(&o);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(
+        out.contains("Usage: colmap_scripts/pipeline.sh IMAGES WORKSPACE"),
+        "{out}"
+    );
+    assert!(out.contains("tri_ignore_two_view_tracks"), "{out}");
+
+    let o = run("pipeline.sh", &[]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.contains("usage"), "{err}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no_such_images");
+    let o = run("pipeline.sh", &[&missing, &dir.path().join("ws")]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.contains("does not exist"), "{err}");
+    assert!(
+        !dir.path().join("ws").exists(),
+        "a failed start created the workspace"
+    );
+}
+
+#[test]
+fn pipeline_refuses_an_existing_database() {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    let workspace = dir.path().join("ws");
+    std::fs::create_dir_all(&images).unwrap();
+    std::fs::create_dir_all(&workspace).unwrap();
+    let database = workspace.join("database.db");
+    std::fs::write(&database, b"user data, not to be touched").unwrap();
+    let o = run("pipeline.sh", &[&images, &workspace]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{out}{err}");
+    assert!(err.contains("already exists"), "{err}");
+    assert_eq!(
+        std::fs::read(&database).unwrap(),
+        b"user data, not to be touched"
+    );
+    let entries: Vec<_> = std::fs::read_dir(&workspace).unwrap().collect();
+    assert_eq!(entries.len(), 1, "the refused run wrote into the workspace");
+}
+
+#[test]
+fn strecha_table_help_and_missing_scene() {
+    let o = run("strecha_table.sh", &[Path::new("--help")]);
+    let (out, _) = text(&o);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(
+        out.contains("Usage: colmap_scripts/strecha_table.sh WORKSPACE"),
+        "{out}"
+    );
+
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new("bash")
+        .arg(script("strecha_table.sh"))
+        .arg(dir.path().join("ws"))
+        .arg("no-such-scene")
+        .env("TIEPOINT_BIN", env!("CARGO_BIN_EXE_tiepoint"))
+        .env("STRECHA_ROOT", dir.path())
+        .output()
+        .unwrap();
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.contains("no-such-scene"), "{err}");
+}
