@@ -183,13 +183,18 @@ done
 
 echo
 echo "Strecha, 1440 px, --single_camera; models from colmap mapper before refinement (sparse/0)."
+echo "match s: tiepoint rows, the strategy and verification from the match store (the"
+echo "network's time is in the log of the run that filled the store); sift, extraction + matching."
 echo
 echo "| scene | tracks | inliers | fine matches | mean epipolar error (px) | mean track length | registered images | 3D points | reprojection error (px) | camera position error (mm) | models | match s | mapper s |"
 echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 for scene in "${scenes[@]}"; do
     for row in "${rows[@]}"; do
         jq -r '
-          def f(n): if . == null then "-" else (. * pow(10; n) | round / pow(10; n) | tostring) end;
+          def f(n): if . == null then "-" else
+            (. * pow(10; n) | round | tostring) as $d
+            | ("0" * ([n + 1 - ($d | length), 0] | max) + $d) as $p
+            | $p[0:($p | length) - n] + "." + $p[($p | length) - n:] end;
           "| \(.scene) | \(.row) | \(.tracks.inliers) | \(.tracks.fine_matches) | \(.tracks.mean_epipolar_error_px | f(3)) | \(.eval.statistics.mean_track_length | f(2)) | \(.eval.statistics.num_registered_images)/\(.eval.gt_images) | \(.eval.statistics.num_points3d) | \(.eval.statistics.mean_reprojection_error | f(3)) | \(.eval.position_error.mean | if . == null then null else . * 1000 end | f(1)) | \(.models) | \(.match_s | f(1)) | \(.mapper_s | f(1)) |"
         ' "$workspace/$scene/${row/:/}/row.json"
     done
