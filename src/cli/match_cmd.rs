@@ -41,7 +41,7 @@ use crate::matcher::store::{weights_hash, write_atomically, MatchStore};
 use crate::matcher::weights_path::resolve_weights;
 use crate::tracks::writer::write_raw_matches;
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
-use crate::tracks::{TrackStrategy, VerifyOptions};
+use crate::tracks::{TrackStats, TrackStrategy, VerifyOptions};
 
 /// File extensions read as images (lower case).
 pub const IMAGE_EXTENSIONS: &[&str] = &[
@@ -150,6 +150,9 @@ pub struct MatchArgs {
         default_value = "colmap"
     )]
     pub colmap_path: PathBuf,
+    /// Write the track statistics (inliers, fine matches, mean epipolar error) as JSON.
+    #[arg(long = "stats_path", visible_alias = "stats-path")]
+    pub stats_path: Option<PathBuf>,
 }
 
 /// Image files under `root`, relative names with `/`, sorted.
@@ -482,7 +485,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             args.database_path.display()
         );
     } else {
+        let tracks_started = Instant::now();
         let tracked = apply(strategy, &all_pairs)?;
+        let tracks_s = tracks_started.elapsed().as_secs_f64();
         // Keypoints tiepoint wrote earlier may be replaced (images added), others not.
         let names: BTreeMap<u32, String> = registered
             .iter()
@@ -500,6 +505,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
                 summary.images,
                 tracked.pairs.len()
             );
+            if args.stats_path.is_some() {
+                eprintln!("note: --stats_path describes tiepoint's own verification; with --verify colmap it is not written");
+            }
             drop(db);
             verify_with_colmap(&args, &all_pairs, &registered)?;
             eprintln!("done in {:.1} s", started.elapsed().as_secs_f64());
@@ -521,6 +529,12 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             inliers,
             inliers as f64 / summary.verifications.len().max(1) as f64
         );
+        let stats = TrackStats::new(strategy, &tracked, &summary);
+        eprintln!("{stats}\n  strategy time:        {tracks_s:.2} s");
+        if let Some(path) = &args.stats_path {
+            write_atomically(path, stats.to_json().as_bytes())
+                .with_context(|| format!("writing --stats_path {}", path.display()))?;
+        }
     }
     eprintln!("done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(if partial {
