@@ -86,7 +86,9 @@ fn refine_writes_a_model_within_the_last_threshold_and_round_statistics() {
     let input = read_model(&sparse).unwrap();
     let output = tmp.path().join("refined");
     let stats = tmp.path().join("stats.json");
+    // The image files are empty placeholders: no track refinement.
     let out = refine_cmd(&db, &images, &sparse, &output)
+        .args(["--track_refinement", "none"])
         .arg("--stats_path")
         .arg(&stats)
         .arg("--output_type")
@@ -129,6 +131,7 @@ fn refine_writes_a_model_within_the_last_threshold_and_round_statistics() {
     assert_eq!(rounds.len(), 2);
     assert_eq!(rounds[0]["threshold_px"], 1.5);
     assert_eq!(rounds[1]["threshold_px"], 1.0);
+    assert!(rounds[0]["track_refinement"].is_null());
     let last = &rounds[1]["after"];
     assert_eq!(
         last["num_points3d"].as_u64().unwrap() as usize,
@@ -225,4 +228,34 @@ fn output_into_the_input_folder_is_refused() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("input model's folder"));
     assert_eq!(folder_bytes(&sparse), before);
+}
+
+#[test]
+fn images_of_another_size_are_refused_before_track_refinement() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = small_scene(27, 4);
+    let (db, images, sparse) = inputs(tmp.path(), &scene, &scene);
+    // Real image files, but not at the cameras' sizes (another dataset's images).
+    let mut first = None;
+    for image in scene.reconstruction.images.values() {
+        let camera = &scene.reconstruction.cameras[&image.camera_id];
+        assert_ne!(camera.width, 64);
+        image::GrayImage::new(64, 48)
+            .save_with_format(images.join(&image.name), image::ImageFormat::Png)
+            .unwrap();
+        first.get_or_insert(image.name.clone());
+    }
+    let output = tmp.path().join("refined");
+    assert_refused(
+        &mut refine_cmd(&db, &images, &sparse, &output),
+        &output,
+        "not at their camera's size",
+    );
+    // Unreadable image files are refused as well.
+    std::fs::write(images.join(first.unwrap()), b"not an image").unwrap();
+    assert_refused(
+        &mut refine_cmd(&db, &images, &sparse, &output),
+        &output,
+        "reading the size of image",
+    );
 }

@@ -8,6 +8,10 @@
 //! a file in `--image_path`. A model of another dataset fails these checks. Any
 //! failure is an error (exit 2) and nothing is written. The input model is never
 //! modified; the output folder must differ from it.
+//!
+//! With `--track_refinement patch` (the default) the output's 2D points are the moved
+//! observations, so they no longer equal the database's keypoints: the output model
+//! is not an input for another `refine` against the same database.
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -19,7 +23,8 @@ use crate::colmap::database::{Database, OpenOptions};
 use crate::colmap::model::{read_model, write_model, ModelFormat};
 use crate::colmap::Reconstruction;
 use crate::refine::ba::LossFunction;
-use crate::refine::{refine, RefineOptions, RefineReport};
+use crate::refine::track::{PatchRefineOptions, PatchTrackRefinement, ReferenceRule};
+use crate::refine::{refine, RefineOptions, RefineReport, TrackRefinement};
 use crate::util::fs::{write_file_atomically, FsError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -30,6 +35,23 @@ pub enum OutputType {
     /// cameras.txt, images.txt, points3D.txt (COLMAP text).
     #[value(name = "TXT", alias = "txt")]
     Txt,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrackRefinementArg {
+    /// Move observations to agree with each track's reference view by matching image
+    /// patches at full resolution (warped by the plane through the 3D point).
+    Patch,
+    /// Keep the observations where the matcher put them.
+    None,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ReferenceArg {
+    /// The observation with the most pixels per metre.
+    Finest,
+    /// The observation of median pixels per metre.
+    Median,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -46,12 +68,16 @@ pub enum LossArg {
 /// round's threshold, re-triangulate and merge tracks, bundle adjustment again.
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
+Track refinement (--track_refinement patch) first moves every track's observations to
+sub-pixel agreement with a reference view by patch matching in the full-resolution
+images of --image_path (before round 1, or before every round with
+--track_refinement_every_round).
 Rounds (default 1.5 px then 1.0 px): bundle adjustment; drop observations whose
 reprojection error exceeds the round's threshold and points left with fewer than two;
 re-triangulate points that lost observations; merge 3D points whose observations
 reproject within the threshold into each other's images; bundle adjustment again.
 The model's images must be in the database (by name, with the same keypoints) and in
---image_path. Statistics per round (3D points, observations, mean reprojection error)
+--image_path (at their cameras' sizes for track refinement). Statistics per round (3D points, observations, mean reprojection error)
 are printed and, with --stats_path, written as JSON.
 Exit codes: 0 done; 2 failed (nothing written).")]
 pub struct RefineArgs {
@@ -79,6 +105,56 @@ pub struct RefineArgs {
         visible_alias = "refine-principal-point"
     )]
     pub refine_principal_point: bool,
+    /// Multi-view track refinement before the rounds.
+    #[arg(
+        long = "track_refinement",
+        visible_alias = "track-refinement",
+        value_enum,
+        default_value = "patch"
+    )]
+    pub track_refinement: TrackRefinementArg,
+    /// Run the track refinement before every round, not only the first.
+    #[arg(
+        long = "track_refinement_every_round",
+        visible_alias = "track-refinement-every-round"
+    )]
+    pub track_refinement_every_round: bool,
+    /// Which observation of a track the others are moved to agree with.
+    #[arg(
+        long = "patch_reference",
+        visible_alias = "patch-reference",
+        value_enum,
+        default_value = "finest"
+    )]
+    pub patch_reference: ReferenceArg,
+    /// Half size of the matched patch, pixels (window 2h+1).
+    #[arg(
+        long = "patch_half_window",
+        visible_alias = "patch-half-window",
+        default_value_t = 7
+    )]
+    pub patch_half_window: usize,
+    /// Search radius of the patch matching, pixels; also the largest move.
+    #[arg(
+        long = "patch_search_radius",
+        visible_alias = "patch-search-radius",
+        default_value_t = 3
+    )]
+    pub patch_search_radius: usize,
+    /// Smallest zero-normalised correlation for a move to be accepted.
+    #[arg(
+        long = "patch_min_correlation",
+        visible_alias = "patch-min-correlation",
+        default_value_t = 0.85
+    )]
+    pub patch_min_correlation: f64,
+    /// Decoded images held in memory at once (8 bits per pixel each).
+    #[arg(
+        long = "patch_cached_images",
+        visible_alias = "patch-cached-images",
+        default_value_t = 16
+    )]
+    pub patch_cached_images: usize,
     /// Robust loss of the bundle adjustment.
     #[arg(long, value_enum, default_value = "cauchy")]
     pub loss: LossArg,
@@ -215,6 +291,38 @@ pub fn check_inputs(rec: &Reconstruction, db: &Database, image_path: &Path) -> a
     Ok(())
 }
 
+/// Track refinement reads the images: each must decode at its camera's size (images
+/// of another dataset, or resized ones, fail here before any work).
+pub fn check_image_sizes(rec: &Reconstruction, image_path: &Path) -> anyhow::Result<()> {
+    let mut wrong = Vec::new();
+    for image in rec.images.values() {
+        let path = image_path.join(&image.name);
+        let camera = rec.cameras.get(&image.camera_id).with_context(|| {
+            format!(
+                "image '{}': camera {} is not in the model",
+                image.name, image.camera_id
+            )
+        })?;
+        let (w, h) = image::image_dimensions(&path)
+            .with_context(|| format!("reading the size of image {}", path.display()))?;
+        if w as u64 != camera.width || h as u64 != camera.height {
+            wrong.push(format!(
+                "{} ({w}x{h}, camera {}x{})",
+                image.name, camera.width, camera.height
+            ));
+        }
+    }
+    if !wrong.is_empty() {
+        bail!(
+            "{} images in {} are not at their camera's size: {} (images of another dataset, or resized?)",
+            wrong.len(),
+            image_path.display(),
+            list(&wrong)
+        );
+    }
+    Ok(())
+}
+
 fn same_folder(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
@@ -251,9 +359,13 @@ pub fn run(args: RefineArgs) -> anyhow::Result<Outcome> {
     let db = open_read_only(&args.database_path)?;
     check_inputs(&rec, &db, &args.image_path)?;
     drop(db);
+    if args.track_refinement == TrackRefinementArg::Patch {
+        check_image_sizes(&rec, &args.image_path)?;
+    }
 
     let mut options = RefineOptions {
         thresholds_px: args.thresholds.clone(),
+        track_refinement_every_round: args.track_refinement_every_round,
         ..RefineOptions::default()
     };
     options.ba.refine_intrinsics = args.refine_intrinsics;
@@ -268,8 +380,28 @@ pub fn run(args: RefineArgs) -> anyhow::Result<Outcome> {
             scale: args.loss_scale,
         },
     };
+    let patch = match args.track_refinement {
+        TrackRefinementArg::Patch => Some(PatchTrackRefinement::new(
+            &args.image_path,
+            PatchRefineOptions {
+                half_window: args.patch_half_window,
+                search_radius_px: args.patch_search_radius,
+                max_move_px: args.patch_search_radius as f64,
+                min_correlation: args.patch_min_correlation,
+                reference: match args.patch_reference {
+                    ReferenceArg::Finest => ReferenceRule::FinestScale,
+                    ReferenceArg::Median => ReferenceRule::MedianScale,
+                },
+                max_cached_images: args.patch_cached_images,
+                ..PatchRefineOptions::default()
+            },
+            Box::new(|line: &str| eprintln!("refine: track refinement: {line}")),
+        )),
+        TrackRefinementArg::None => None,
+    };
     let mut progress = |line: &str| eprintln!("refine: {line}");
-    let report = refine(&mut rec, &options, None, &mut progress).context("refining the model")?;
+    let step = patch.as_ref().map(|p| p as &dyn TrackRefinement);
+    let report = refine(&mut rec, &options, step, &mut progress).context("refining the model")?;
     print!("{}", report.to_table());
 
     let format = match args.output_type {

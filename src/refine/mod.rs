@@ -21,9 +21,13 @@
 //!
 //! Multi-view track refinement (moving 2D observations to sub-pixel agreement on
 //! image features) is a separate step: anything implementing [`TrackRefinement`] is
-//! run on the model before the first round.
+//! run on the model before the first round, and with
+//! [`RefineOptions::track_refinement_every_round`] before every round (track and
+//! geometric refinement alternate, as in Detector-free SfM; later passes warp with
+//! the cameras of the previous round). [`track`] holds the patch-based refiner.
 pub mod ba;
 pub mod filter;
+pub mod track;
 
 use serde::Serialize;
 
@@ -42,6 +46,10 @@ pub trait TrackRefinement: Sync {
         &self,
         rec: &mut Reconstruction,
     ) -> Result<usize, Box<dyn std::error::Error + Send + Sync>>;
+    /// Statistics of the last call, for the round's record. Default: none.
+    fn last_details(&self) -> Option<serde_json::Value> {
+        None
+    }
 }
 
 /// Options of [`refine`]; each field says its default.
@@ -55,6 +63,9 @@ pub struct RefineOptions {
     pub retriangulate: bool,
     /// Merge 3D points whose tracks agree. Default: true.
     pub merge_tracks: bool,
+    /// Run the track refinement step before every round, not only the first.
+    /// Default: false.
+    pub track_refinement_every_round: bool,
 }
 
 impl Default for RefineOptions {
@@ -64,6 +75,7 @@ impl Default for RefineOptions {
             ba: BaOptions::default(),
             retriangulate: true,
             merge_tracks: true,
+            track_refinement_every_round: false,
         }
     }
 }
@@ -130,6 +142,8 @@ pub struct RoundReport {
     /// 1-based round number.
     pub round: usize,
     pub threshold_px: f64,
+    /// The track refinement pass run before this round's bundle adjustments.
+    pub track_refinement: Option<TrackRefinementPass>,
     /// The two bundle adjustments of the round.
     pub bundle_adjustments: Vec<BaSummary>,
     pub observations_removed: usize,
@@ -140,11 +154,21 @@ pub struct RoundReport {
     pub after: ModelFigures,
 }
 
+/// One pass of a [`TrackRefinement`] step.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrackRefinementPass {
+    pub name: String,
+    pub moved: usize,
+    /// What the step reports of itself ([`TrackRefinement::last_details`]).
+    pub details: Option<serde_json::Value>,
+}
+
 /// Everything [`refine`] did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RefineReport {
     pub input: ModelFigures,
-    /// Name and count of moved observations of the track refinement, if one ran.
+    /// Name and count of moved observations of the track refinement (all passes),
+    /// if one ran.
     pub track_refinement: Option<(String, usize)>,
     pub rounds: Vec<RoundReport>,
 }
@@ -153,11 +177,11 @@ impl RefineReport {
     /// Table 8 as text: one row for the input and one per round.
     pub fn to_table(&self) -> String {
         let mut out = String::from(
-            "stage            threshold  images  3D points  observations  track length  mean reproj (px)\n",
+            "stage            threshold  images  3D points  observations  track length  mean reproj (px)  obs moved\n",
         );
-        let row = |label: &str, threshold: String, f: &ModelFigures| {
+        let row = |label: &str, threshold: String, f: &ModelFigures, moved: String| {
             format!(
-                "{label:<16} {threshold:>9}  {:>6}  {:>9}  {:>12}  {:>12.3}  {:>16.4}\n",
+                "{label:<16} {threshold:>9}  {:>6}  {:>9}  {:>12}  {:>12.3}  {:>16.4}  {moved:>9}\n",
                 f.num_registered_images,
                 f.num_points3d,
                 f.num_observations,
@@ -165,12 +189,15 @@ impl RefineReport {
                 f.mean_reprojection_error_px
             )
         };
-        out.push_str(&row("input", "-".into(), &self.input));
+        out.push_str(&row("input", "-".into(), &self.input, "-".into()));
         for r in &self.rounds {
             out.push_str(&row(
                 &format!("round {}", r.round),
                 format!("{} px", r.threshold_px),
                 &r.after,
+                r.track_refinement
+                    .as_ref()
+                    .map_or("-".into(), |p| p.moved.to_string()),
             ));
         }
         out
@@ -208,22 +235,32 @@ pub fn refine(
         input.num_observations,
         input.mean_reprojection_error_px
     ));
-    let track_refinement = match track_refinement {
-        Some(step) => {
-            progress(&format!("track refinement ({})", step.name()));
-            let moved = step
-                .refine_tracks(rec)
-                .map_err(|source| RefineError::TrackRefinement {
-                    name: step.name().to_string(),
-                    source,
-                })?;
-            Some((step.name().to_string(), moved))
-        }
-        None => None,
-    };
+    let mut total_moved: Option<(String, usize)> = None;
     let mut rounds = Vec::new();
     for (k, &threshold) in options.thresholds_px.iter().enumerate() {
         let round = k + 1;
+        let pass = match track_refinement {
+            Some(step) if k == 0 || options.track_refinement_every_round => {
+                progress(&format!(
+                    "round {round}: track refinement ({})",
+                    step.name()
+                ));
+                let moved =
+                    step.refine_tracks(rec)
+                        .map_err(|source| RefineError::TrackRefinement {
+                            name: step.name().to_string(),
+                            source,
+                        })?;
+                let total = total_moved.get_or_insert_with(|| (step.name().to_string(), 0));
+                total.1 += moved;
+                Some(TrackRefinementPass {
+                    name: step.name().to_string(),
+                    moved,
+                    details: step.last_details(),
+                })
+            }
+            _ => None,
+        };
         let mut bundle_adjustments = Vec::new();
         let mut ba_step = |rec: &mut Reconstruction,
                            which: &str,
@@ -267,6 +304,7 @@ pub fn refine(
         rounds.push(RoundReport {
             round,
             threshold_px: threshold,
+            track_refinement: pass,
             bundle_adjustments,
             observations_removed: first.observations_removed + second.observations_removed,
             points_removed: first.points_removed + second.points_removed,
@@ -277,7 +315,7 @@ pub fn refine(
     }
     Ok(RefineReport {
         input,
-        track_refinement,
+        track_refinement: total_moved,
         rounds,
     })
 }
