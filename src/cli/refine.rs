@@ -138,7 +138,7 @@ pub struct RefineArgs {
     #[arg(
         long = "patch_search_radius",
         visible_alias = "patch-search-radius",
-        default_value_t = 3
+        default_value_t = 5
     )]
     pub patch_search_radius: usize,
     /// Smallest zero-normalised correlation for a move to be accepted.

@@ -62,9 +62,12 @@ pub enum ReferenceRule {
 pub struct PatchRefineOptions {
     /// Template half size in target pixels (window `2h+1`). Default: 7.
     pub half_window: usize,
-    /// Integer search radius around the current observation, pixels. Default: 3.
+    /// Integer search radius around the current observation, pixels. Default: 5
+    /// (the matcher is good to about 1 px at 1440 px, 2–3 px in a 3072-px original;
+    /// on Herz-Jesus-P8, 5 moved more observations than 3 and gave a lower mean
+    /// reprojection error).
     pub search_radius_px: usize,
-    /// Largest accepted move, pixels. Default: 3.0.
+    /// Largest accepted move, pixels. Default: 5.0.
     pub max_move_px: f64,
     /// Smallest accepted final zero-normalised correlation. Default: 0.85.
     pub min_correlation: f64,
@@ -82,8 +85,8 @@ impl Default for PatchRefineOptions {
     fn default() -> Self {
         Self {
             half_window: 7,
-            search_radius_px: 3,
-            max_move_px: 3.0,
+            search_radius_px: 5,
+            max_move_px: 5.0,
             min_correlation: 0.85,
             min_texture_std: 3.0,
             min_isotropy: 0.05,
