@@ -12,7 +12,8 @@ use tiepoint::colmap::{
 };
 use tiepoint::geometry::Rigid3;
 use tiepoint::refine::track::{
-    plane_induced_affine, refine_tracks_on_patches, PatchRefineOptions, PatchTrackRefinement, View,
+    plane_induced_affine, refine_tracks_on_patches, PatchRefineOptions, PatchTrackRefinement,
+    ReferenceRule, View,
 };
 use tiepoint::refine::TrackRefinement;
 use tiepoint::util::rng::Rng;
@@ -417,4 +418,58 @@ fn the_step_reports_its_passes_and_fails_on_a_missing_image() {
     let err = step.refine_tracks(&mut rec).unwrap_err().to_string();
     assert!(err.contains("view2.png"), "{err}");
     assert_eq!(rec, before, "a failed pass changed the model");
+}
+
+#[test]
+fn with_the_median_scale_rule_the_finest_view_is_moved_to_the_median_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = setup(tmp.path());
+    let mut rec = s.rec.clone();
+    // View 1 is the closest (about 263 px/m, views 2 and 3 about 200): never the
+    // median, so its observations become targets.
+    let mut rng = Rng::new(12);
+    let mut perturbed = Vec::new();
+    for id in &s.textured_points {
+        let el = rec.points3d[id].track[0];
+        let angle = rng.uniform() * std::f64::consts::TAU;
+        let r = 1.0 + rng.uniform();
+        let p = &mut rec.images.get_mut(&el.image_id).unwrap().points2d[el.point2d_idx as usize];
+        p.xy = [p.xy[0] + r * angle.cos(), p.xy[1] + r * angle.sin()];
+        perturbed.push(el);
+    }
+    let before = rec.clone();
+    let options = PatchRefineOptions {
+        reference: ReferenceRule::MedianScale,
+        ..PatchRefineOptions::default()
+    };
+    let stats = refine_tracks_on_patches(&mut rec, tmp.path(), &options, &|_: &str| {}).unwrap();
+    println!("{stats:?}");
+    let truth = |el: &TrackElement| s.truth.iter().find(|(e, _)| e == el).unwrap().1;
+    // View 2 looks at the plane obliquely: the plane facing it is not the true plane,
+    // so the warp's foreshortening is off and the match is biased by up to a few
+    // tenths of a pixel (with view 1, fronto-parallel, the first test sees none).
+    let errors: Vec<f64> = perturbed
+        .iter()
+        .filter(|el| xy(&rec, el) != xy(&before, el))
+        .map(|el| dist(xy(&rec, el), truth(el)))
+        .collect();
+    assert!(errors.len() * 10 >= perturbed.len() * 9, "{stats:?}");
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    let worst = errors.iter().cloned().fold(0.0, f64::max);
+    println!("median rule, moved observations: mean {mean:.4} px, worst {worst:.4} px");
+    assert!(
+        mean < 0.1 && worst < 0.3,
+        "mean {mean:.4} px, worst {worst:.4} px"
+    );
+    // The median of three is view 2 or view 3 (view 1 is the finest everywhere):
+    // one of them is the reference and keeps its position exactly.
+    for point in s.rec.points3d.values() {
+        assert!(
+            point.track[1..]
+                .iter()
+                .any(|el| xy(&rec, el) == xy(&before, el)),
+            "no reference kept for point {}",
+            point.point3d_id
+        );
+    }
 }
