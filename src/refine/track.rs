@@ -27,6 +27,15 @@
 //!   `max_cached_images`; work is grouped by (target, reference) image pairs and the
 //!   observations of one pair are refined in parallel (rayon).
 //!
+//! - **Known limit**: the plane faces the reference camera, not the surface; where
+//!   the reference sees the surface obliquely the warp's foreshortening is off and
+//!   matches are biased by about 0.1 px (tests/refine_patch.rs measures it).
+//!
+//! Measured with `colmap_scripts/refine_bench.sh` (dense 1440-px connect models of
+//! Herz-Jesus-P8 and fountain-P11): with the patch step the mean reprojection error
+//! after round 2 is about 0.30 px instead of 0.37–0.38 px without, with more
+//! observations kept, so `tiepoint refine` runs it by default.
+//!
 //! Pixel convention: model coordinates are COLMAP's (first pixel centre at 0.5, 0.5);
 //! the pixel of row `r`, column `c` is sampled at `(c + 0.5, r + 0.5)`.
 //!
