@@ -18,7 +18,8 @@
 //!   images; keypoints another program wrote, or changed since, stop the run (exit 2)
 //!   naming the image, the database unchanged.
 //! - memory: peak RSS (VmHWM of the child) of exhaustive runs over a growing number of
-//!   images; `TIEPOINT_MEMORY_IMAGES` (default `12,24`) sets the counts.
+//!   images; `TIEPOINT_MEMORY_IMAGES` (default `12,24`) sets the counts, and
+//!   `colmap_scripts/memory_scaling.sh` runs 12, 24, 48 and 100 images.
 //!
 //! Needs the XFeat weights (`$TIEPOINT_WEIGHTS` or `$TIEPOINT_CACHE/xfeat.pt`), `colmap`,
 //! `sqlite3` and (CMYK case) Pillow for `/usr/bin/python3`; without them the tests fail

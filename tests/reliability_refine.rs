@@ -228,27 +228,33 @@ fn bad_refine_inputs_are_named_and_nothing_is_written() {
 #[test]
 fn killed_refine_leaves_no_partial_output_and_the_input_untouched() {
     let tmp = tempfile::tempdir().unwrap();
-    let scene = scene(52, 8, 250);
+    let scene = scene(52, 12, 600);
     let (db, images, sparse) = inputs(tmp.path(), &scene);
     let input_before = tree_bytes(&sparse);
     let db_before = std::fs::read(&db).unwrap();
 
+    // The run's length: the shorter of two (the first also warms the file cache).
     let reference = tmp.path().join("reference");
-    let start = Instant::now();
-    let out = refine_cmd(&db, &images, &sparse, &reference)
-        .output()
-        .unwrap();
-    let full = start.elapsed();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let mut full = Duration::MAX;
+    for k in 0..2 {
+        let dest = tmp.path().join(format!("timing_{k}"));
+        let start = Instant::now();
+        let out = refine_cmd(&db, &images, &sparse, &dest).output().unwrap();
+        full = full.min(start.elapsed());
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::rename(&dest, &reference)
+            .or_else(|_| std::fs::remove_dir_all(&dest))
+            .unwrap();
+    }
     let want = read_model(&reference).unwrap();
     eprintln!("uninterrupted refine: {:.2} s", full.as_secs_f64());
 
     let mut states = Vec::new();
-    for (k, fraction) in [0.05f64, 0.3, 0.6, 0.9].into_iter().enumerate() {
+    for (k, fraction) in [0.05f64, 0.25, 0.5, 0.75, 0.95].into_iter().enumerate() {
         let output = tmp.path().join(format!("run_{k}"));
         let mut child = refine_cmd(&db, &images, &sparse, &output)
             .stdout(Stdio::null())
