@@ -12,7 +12,11 @@
 //! Inputs: overlapping views (shifted by (24, 16) px each) of one seeded synthetic
 //! texture at the network size (default 1440x1056, a 4:3 photo at the paper's 1440 px). Prints the adapter; on a
 //! machine without a GPU that is Mesa's software Vulkan (lavapipe), which runs on the
-//! CPU cores and says nothing of GPU speed. Weights are found as the binary finds them.
+//! CPU cores and says nothing of GPU speed. Measured there (2 cores shared with other
+//! work, load about 20): at 640x480 with `--pairs 2`, lavapipe 0.0118 pairs/s against
+//! the CPU path's 2.41 pairs/s (descriptors agreeing to 1.1e-6 relative, coarse sets
+//! identical); at 1440x1056 a lavapipe run did not finish in 20 minutes (coarse work
+//! grows with the square of the cells, ~24x that of 640x480). Weights are found as the binary finds them.
 use std::time::Instant;
 
 use tiepoint::gpu::{self, GpuBackbone, GpuContext, GpuFineHead};
