@@ -8,6 +8,7 @@
 //! - [`eval`]: the paper's metrics against ground truth.
 //! - [`tracks`]: per-pair matches to COLMAP keypoints and tracks (track connection).
 //! - [`matcher`]: XFeat in Rust, detector-free matching.
+//! - [`report`]: small raster pictures for reports (PNG).
 //! - [`cli`]: one file per subcommand.
 pub mod cli;
 pub mod colmap;
@@ -17,6 +18,7 @@ pub mod geometry;
 pub mod gpu;
 pub mod matcher;
 pub mod refine;
+pub mod report;
 pub mod synthetic;
 pub mod tracks;
 pub mod util;

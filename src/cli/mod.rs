@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+pub mod demo;
 pub mod eval;
 pub mod match_cmd;
 pub mod model_convert;
@@ -32,6 +33,7 @@ Examples:
   tiepoint eval model --input_path sparse/0 --gt_path gt_dense_cameras
   tiepoint eval cloud --input_path sparse/0 --reference_path reference.ply --gt_path gt_dense_cameras
   tiepoint synth --output_path /tmp/scene --seed 0
+  tiepoint demo --workspace_path /tmp/tiepoint-demo
   tiepoint refine --database_path db.db --image_path images --input_path sparse/0 --output_path refined
 ";
 
@@ -49,6 +51,10 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Render the aerial-ground scene, reconstruct it with COLMAP SIFT and with
+    /// tiepoint, and compare both against the ground truth.
+    #[command(name = "demo")]
+    Demo(demo::DemoArgs),
     /// Metrics against ground truth (pair pose AUC, model accuracy, cloud distance).
     #[command(name = "eval")]
     Eval(eval::EvalArgs),
@@ -69,6 +75,7 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     match cli.command {
+        Command::Demo(args) => demo::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Match(args) => match_cmd::run(args),
         Command::ModelConvert(args) => model_convert::run(args),

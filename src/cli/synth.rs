@@ -1,7 +1,15 @@
-//! `tiepoint synth`: writes a seeded synthetic aerial-ground scene as a COLMAP
-//! database a perfect matcher would have filled, plus its ground truth.
+//! `tiepoint synth`: writes a seeded synthetic aerial-ground scene with exact ground
+//! truth.
 //!
-//! Output folder (written atomically: assembled beside it, renamed into place):
+//! By default the scene is rendered ([`crate::synthetic::render`]); the output folder
+//! (written atomically: assembled beside it, renamed into place) holds
+//! - `images/aerial/*.png`, `images/ground/*.png`: the rendered images;
+//! - `gt/`: the ground truth cameras as a COLMAP text model (no points), names as in
+//!   `images/`; COLMAP's pixel convention (first pixel centre at 0.5);
+//! - `gt_surface.ply`: the ground truth surface as a coloured point cloud.
+//!
+//! With `--database_only` the geometric scene ([`crate::synthetic::scene`]) is written
+//! as a COLMAP database a perfect matcher would have filled, plus its ground truth:
 //! - `database.db`: cameras, images, keypoints, matches and exact two-view geometries
 //!   (no descriptors), ready for `colmap mapper`;
 //! - `gt/`: the ground truth as a COLMAP text model (`cameras.txt`, `images.txt`,
@@ -16,6 +24,7 @@ use super::Outcome;
 use crate::colmap::database::{Database, TwoViewConfig};
 use crate::colmap::model::{write_model, ModelFormat};
 use crate::synthetic::database::{write_scene_database, SceneDatabaseOptions};
+use crate::synthetic::render::{write_scene_files, RenderOptions, RenderScene};
 use crate::synthetic::{Scene, SceneOptions};
 
 /// The two-view configuration stored with every pair.
@@ -27,11 +36,17 @@ pub enum ConfigArg {
     Uncalibrated,
 }
 
-/// Write a seeded synthetic aerial-ground scene: a COLMAP database with exact matches
-/// and its ground truth model.
+/// Render a seeded synthetic aerial-ground scene with its ground truth (or, with
+/// --database_only, write a COLMAP database with exact matches).
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
-Writes OUTPUT/database.db (cameras, images, keypoints, matches, two_view_geometries;
+Default: renders 10 oblique aerial and 14 street-level images (800x600 PNG) of box
+buildings with procedural facades, and writes OUTPUT/images/{aerial,ground}/*.png,
+OUTPUT/gt/ (ground truth cameras, COLMAP text model, PINHOLE, first pixel centre at
+0.5) and OUTPUT/gt_surface.ply (the surface as coloured points). Then for example:
+  tiepoint match --database_path db.db --image_path OUTPUT/images
+  tiepoint eval model --input_path sparse/0 --gt_path OUTPUT/gt
+With --database_only: writes OUTPUT/database.db (cameras, images, keypoints, matches, two_view_geometries;
 no descriptors), OUTPUT/gt/ (ground truth, COLMAP text model) and an empty
 OUTPUT/images/ to pass as --image_path. Then for example:
   colmap mapper --database_path OUTPUT/database.db --image_path OUTPUT/images --output_path sparse
@@ -43,14 +58,21 @@ pub struct SynthArgs {
     /// Seed of the scene: the same seed gives the same scene bit for bit.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Standard deviation of Gaussian noise added to every keypoint (pixels).
+    /// Write the geometric scene as a COLMAP database with exact matches instead of
+    /// rendering images.
+    #[arg(long = "database_only", visible_alias = "database-only")]
+    pub database_only: bool,
+    /// Rays per pixel along each axis (rendering only).
+    #[arg(long, default_value_t = 3)]
+    pub supersampling: u32,
+    /// Standard deviation of Gaussian noise (--database_only) added to every keypoint (pixels).
     #[arg(
         long = "pixel_noise",
         visible_alias = "pixel-noise",
         default_value_t = 0.0
     )]
     pub pixel_noise: f64,
-    /// Configuration written with each two-view geometry.
+    /// Configuration written with each two-view geometry (--database_only).
     #[arg(
         long = "two_view_config",
         visible_alias = "two-view-config",
@@ -64,6 +86,9 @@ pub struct SynthArgs {
 }
 
 pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
+    if !args.database_only {
+        return run_render(&args);
+    }
     let options = SceneOptions {
         seed: args.seed,
         pixel_noise_std: args.pixel_noise,
@@ -126,5 +151,60 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         args.output_path.display(),
         args.output_path.display()
     );
+    Ok(Outcome::Done)
+}
+
+/// Renders the scene of `seed` into `output_path` (atomically), with per-image
+/// progress on stderr. Returns the scene.
+pub fn render_scene_to(
+    output_path: &std::path::Path,
+    seed: u64,
+    supersampling: u32,
+    overwrite: bool,
+) -> anyhow::Result<RenderScene> {
+    let options = RenderOptions {
+        seed,
+        supersampling,
+        ..RenderOptions::default()
+    };
+    let scene = RenderScene::generate(&options).context("building the rendered scene")?;
+    let total = scene.cameras.len();
+    crate::util::fs::write_dir_atomically(
+        output_path,
+        overwrite,
+        &["images", "gt", "gt_surface.ply"],
+        |tmp| -> anyhow::Result<()> {
+            write_scene_files(&scene, tmp, |i, name| {
+                eprintln!("rendering {}/{total}: {name}", i + 1);
+            })?;
+            Ok(())
+        },
+    )
+    .with_context(|| format!("writing the rendered scene to {}", output_path.display()))?;
+    Ok(scene)
+}
+
+fn run_render(args: &SynthArgs) -> anyhow::Result<Outcome> {
+    let start = std::time::Instant::now();
+    let scene = render_scene_to(
+        &args.output_path,
+        args.seed,
+        args.supersampling,
+        args.overwrite,
+    )?;
+    let aerial = scene.cameras.iter().filter(|c| c.aerial).count();
+    println!(
+        "rendered scene (seed {}): {} images ({} aerial, {} ground) of {}x{} px, {} buildings, in {:.1} s",
+        args.seed,
+        scene.cameras.len(),
+        aerial,
+        scene.cameras.len() - aerial,
+        scene.options.width,
+        scene.options.height,
+        scene.buildings.len(),
+        start.elapsed().as_secs_f64()
+    );
+    let out = args.output_path.display();
+    println!("wrote {out}/images/, {out}/gt/ and {out}/gt_surface.ply");
     Ok(Outcome::Done)
 }

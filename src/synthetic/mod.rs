@@ -1,7 +1,10 @@
 //! Seeded synthetic scenes with exact ground truth, shared by tests, benchmarks and
 //! the demo.
 //!
-//! A scene is purely geometric (no images): 3D points sampled on a few box
+//! Two generators live here. [`render`] ray casts an aerial-ground scene into
+//! images (procedural facades and ground, oblique aerial and street-level cameras)
+//! with its ground truth cameras and surface: the input of the demo, where matchers
+//! are compared on pixels. [`scene`] is purely geometric (no images): 3D points sampled on a few box
 //! "buildings" (facades and roofs) and on the ground plane, observed by aerial
 //! oblique cameras high above and by ground cameras at street level, each group
 //! with its own COLMAP camera models (some with lens distortion). Every observation
@@ -28,6 +31,8 @@
 //! a matcher would (cameras, images, keypoints, matches and the exact two-view
 //! geometries), so that `colmap mapper` can be run on it.
 pub mod database;
+pub mod render;
+pub mod render_texture;
 pub mod scene;
 
 pub use database::{

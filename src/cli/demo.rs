@@ -1,0 +1,887 @@
+//! `tiepoint demo`: the aerial-ground comparison in one command.
+//!
+//! Steps (progress on stderr, one line per step):
+//! 1. render the seeded scene ([`crate::synthetic::render`]) into `WS/scene/`;
+//! 2. COLMAP SIFT: `feature_extractor` (one camera per folder, i.e. one for the aerial
+//!    and one for the ground images, CPU), `exhaustive_matcher`, `mapper`, in `WS/sift/`;
+//! 3. tiepoint: the database gets the same two cameras (SIMPLE_RADIAL, focal
+//!    1.2·max(w, h), principal point at the centre — what `feature_extractor` creates
+//!    without EXIF), then `tiepoint match` (exhaustive pairs, `--max_image_size` = the
+//!    image size), `colmap mapper`, `tiepoint refine`, in `WS/tiepoint/`;
+//! 4. both methods' largest models evaluated against the ground truth (camera centres
+//!    aligned by a similarity, position and rotation errors, cloud-to-cloud distance
+//!    to `gt_surface.ply`), one table on stdout, `WS/report.md`, `WS/matches.png` and
+//!    `WS/cameras_top.png`.
+//!
+//! Decisions: both methods get the same images, the same camera grouping and
+//! COLMAP's mapper with its defaults; nothing is tuned for either. Wall times are
+//! measured per step on this machine, in this run. An existing non-empty workspace
+//! is refused unless `--overwrite`, which replaces only what the demo writes.
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use nalgebra::Vector3;
+
+use super::Outcome;
+use crate::colmap::database::{CameraRecord, Database, ImageRecord};
+use crate::colmap::model::ply::read_ply;
+use crate::colmap::model::read_model;
+use crate::colmap::{CameraModel, Reconstruction};
+use crate::eval::cloud::{cloud_to_cloud, CloudDistance};
+use crate::eval::gt::read_ground_truth;
+use crate::eval::model::{align_to_ground_truth, evaluate_model, ModelEvalReport};
+use crate::geometry::rigid3::Rigid3;
+use crate::geometry::similarity::Sim3;
+use crate::report::raster::{Canvas, Color};
+use crate::synthetic::render::RenderScene;
+
+/// What the demo writes into the workspace (all of it replaced by --overwrite).
+const OUTPUTS: &[&str] = &[
+    "scene",
+    "sift",
+    "tiepoint",
+    "report.md",
+    "matches.png",
+    "cameras_top.png",
+];
+
+/// Render the aerial-ground scene, reconstruct it with COLMAP SIFT and with tiepoint
+/// (match, mapper, refine), and compare both against the ground truth.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Writes WORKSPACE/scene/ (images, gt/, gt_surface.ply), WORKSPACE/sift/ and
+WORKSPACE/tiepoint/ (databases, models, logs), WORKSPACE/report.md, matches.png
+(one aerial-ground pair, both methods) and cameras_top.png (top view of camera
+centres). Needs colmap (COLMAP 3.8) and the XFeat weights.
+Exit codes: 0 done; 2 failed.")]
+pub struct DemoArgs {
+    /// Workspace folder (an existing non-empty one needs --overwrite).
+    #[arg(
+        long = "workspace_path",
+        visible_alias = "workspace-path",
+        default_value = "tiepoint-demo"
+    )]
+    pub workspace_path: PathBuf,
+    /// Seed of the rendered scene.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Replace what an earlier demo wrote in the workspace.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// The colmap binary.
+    #[arg(
+        long = "colmap_path",
+        visible_alias = "colmap-path",
+        default_value = "colmap"
+    )]
+    pub colmap_path: PathBuf,
+    /// XFeat weights (else $TIEPOINT_WEIGHTS, else $TIEPOINT_CACHE/xfeat.pt).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+}
+
+/// One evaluated model.
+struct Evaluated {
+    /// Folder of the model.
+    path: PathBuf,
+    model: Reconstruction,
+    report: ModelEvalReport,
+    cloud: Option<CloudDistance>,
+    gt_from_model: Sim3,
+}
+
+/// One method's run.
+struct MethodRun {
+    label: &'static str,
+    /// Models the mapper wrote.
+    num_models: usize,
+    /// Step names and wall times (s).
+    times: Vec<(&'static str, f64)>,
+    evaluated: Option<Evaluated>,
+    failure: Option<String>,
+}
+
+impl MethodRun {
+    fn total_time(&self) -> f64 {
+        self.times.iter().map(|(_, t)| t).sum()
+    }
+}
+
+pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
+    let start = Instant::now();
+    let ws = args.workspace_path.clone();
+    prepare_workspace(&ws, args.overwrite)?;
+    let colmap = args.colmap_path.clone();
+    check_colmap(&colmap)?;
+    let exe = std::env::current_exe().context("locating the tiepoint binary")?;
+
+    // 1. Scene.
+    eprintln!(
+        "[1/5] rendering the scene (seed {}) into {}",
+        args.seed,
+        ws.join("scene").display()
+    );
+    let t = Instant::now();
+    let scene = super::synth::render_scene_to(&ws.join("scene"), args.seed, 3, false)?;
+    let render_s = t.elapsed().as_secs_f64();
+    eprintln!("      {} images in {render_s:.1} s", scene.cameras.len());
+    let images = ws.join("scene/images");
+    let gt_path = ws.join("scene/gt");
+    let gt =
+        read_ground_truth(&gt_path).with_context(|| format!("reading {}", gt_path.display()))?;
+    let surface_path = ws.join("scene/gt_surface.ply");
+    let surface =
+        read_ply(&surface_path).with_context(|| format!("reading {}", surface_path.display()))?;
+
+    // 2. COLMAP SIFT.
+    let sift_dir = ws.join("sift");
+    std::fs::create_dir_all(sift_dir.join("sparse"))
+        .with_context(|| format!("creating {}", sift_dir.display()))?;
+    let sift_db = sift_dir.join("database.db");
+    let sift_log = sift_dir.join("colmap.log");
+    let mut sift = MethodRun {
+        label: "COLMAP SIFT",
+        num_models: 0,
+        times: Vec::new(),
+        evaluated: None,
+        failure: None,
+    };
+    eprintln!(
+        "[2/5] COLMAP SIFT: feature_extractor, exhaustive_matcher, mapper (log {})",
+        sift_log.display()
+    );
+    let steps: [(&'static str, Vec<String>); 3] = [
+        (
+            "feature_extractor",
+            vec![
+                "feature_extractor".into(),
+                "--database_path".into(),
+                p(&sift_db),
+                "--image_path".into(),
+                p(&images),
+                "--ImageReader.single_camera_per_folder".into(),
+                "1".into(),
+                "--SiftExtraction.use_gpu".into(),
+                "0".into(),
+            ],
+        ),
+        (
+            "exhaustive_matcher",
+            vec![
+                "exhaustive_matcher".into(),
+                "--database_path".into(),
+                p(&sift_db),
+                "--SiftMatching.use_gpu".into(),
+                "0".into(),
+            ],
+        ),
+        (
+            "mapper",
+            vec![
+                "mapper".into(),
+                "--database_path".into(),
+                p(&sift_db),
+                "--image_path".into(),
+                p(&images),
+                "--output_path".into(),
+                p(&sift_dir.join("sparse")),
+            ],
+        ),
+    ];
+    for (name, step_args) in &steps {
+        match run_logged(&colmap, step_args, &sift_log) {
+            Ok(s) => {
+                eprintln!("      {name}: {s:.1} s");
+                sift.times.push((name, s));
+            }
+            Err(e) => {
+                eprintln!("      {name} failed: {e:#}");
+                sift.failure = Some(format!("{name} failed (see {})", sift_log.display()));
+                break;
+            }
+        }
+    }
+    if sift.failure.is_none() {
+        finish_method(&mut sift, &sift_dir.join("sparse"), &gt, &surface.points);
+    }
+
+    // 3. tiepoint.
+    let tp_dir = ws.join("tiepoint");
+    std::fs::create_dir_all(tp_dir.join("sparse"))
+        .with_context(|| format!("creating {}", tp_dir.display()))?;
+    let tp_db = tp_dir.join("database.db");
+    let tp_log = tp_dir.join("tiepoint.log");
+    create_cameras(&tp_db, &scene)?;
+    let mut tp_mapper = MethodRun {
+        label: "tiepoint (mapper)",
+        num_models: 0,
+        times: Vec::new(),
+        evaluated: None,
+        failure: None,
+    };
+    eprintln!(
+        "[3/5] tiepoint: match, colmap mapper, refine (log {})",
+        tp_log.display()
+    );
+    let mut match_args = vec![
+        "match".to_string(),
+        "--database_path".into(),
+        p(&tp_db),
+        "--image_path".into(),
+        p(&images),
+        "--max_image_size".into(),
+        scene.options.width.max(scene.options.height).to_string(),
+    ];
+    if let Some(w) = &args.weights {
+        match_args.push("--weights".into());
+        match_args.push(p(w));
+    }
+    let mapper_args = vec![
+        "mapper".to_string(),
+        "--database_path".into(),
+        p(&tp_db),
+        "--image_path".into(),
+        p(&images),
+        "--output_path".into(),
+        p(&tp_dir.join("sparse")),
+    ];
+    let mut ok = true;
+    for (name, prog, step_args) in [
+        ("tiepoint match", &exe, &match_args),
+        ("mapper", &colmap, &mapper_args),
+    ] {
+        match run_logged(prog, step_args, &tp_log) {
+            Ok(s) => {
+                eprintln!("      {name}: {s:.1} s");
+                tp_mapper.times.push((name, s));
+            }
+            Err(e) => {
+                eprintln!("      {name} failed: {e:#}");
+                tp_mapper.failure = Some(format!("{name} failed (see {})", tp_log.display()));
+                ok = false;
+                break;
+            }
+        }
+    }
+    if ok {
+        finish_method(&mut tp_mapper, &tp_dir.join("sparse"), &gt, &surface.points);
+    }
+    let mut tp_refined = MethodRun {
+        label: "tiepoint (refined)",
+        num_models: tp_mapper.num_models,
+        times: tp_mapper.times.clone(),
+        evaluated: None,
+        failure: tp_mapper.failure.clone(),
+    };
+    if let Some(e) = &tp_mapper.evaluated {
+        let refined = tp_dir.join("refined");
+        let refine_args = vec![
+            "refine".to_string(),
+            "--database_path".into(),
+            p(&tp_db),
+            "--image_path".into(),
+            p(&images),
+            "--input_path".into(),
+            p(&e.path),
+            "--output_path".into(),
+            p(&refined),
+        ];
+        match run_logged(&exe, &refine_args, &tp_log) {
+            Ok(s) => {
+                eprintln!("      tiepoint refine: {s:.1} s");
+                tp_refined.times.push(("tiepoint refine", s));
+                match evaluate(&refined, &gt, &surface.points) {
+                    Ok(ev) => tp_refined.evaluated = Some(ev),
+                    Err(err) => tp_refined.failure = Some(format!("evaluation failed: {err:#}")),
+                }
+            }
+            Err(err) => {
+                eprintln!("      tiepoint refine failed: {err:#}");
+                tp_refined.failure = Some(format!("refine failed (see {})", tp_log.display()));
+            }
+        }
+    }
+
+    // 4. Pictures.
+    eprintln!("[4/5] pictures: matches.png, cameras_top.png");
+    let runs = [&sift, &tp_mapper, &tp_refined];
+    let pair = draw_matches(&ws.join("matches.png"), &images, &tp_db, &sift_db, &scene)
+        .unwrap_or_else(|e| {
+            eprintln!("      match picture failed: {e:#}");
+            None
+        });
+    if let Err(e) = draw_top_view(&ws.join("cameras_top.png"), &scene, &[&sift, &tp_refined]) {
+        eprintln!("      camera picture failed: {e:#}");
+    }
+
+    // 5. Table and report.
+    eprintln!("[5/5] report: {}", ws.join("report.md").display());
+    let table = comparison_table(&runs, &scene);
+    println!("{table}");
+    let total_s = start.elapsed().as_secs_f64();
+    println!("demo wall time: {total_s:.1} s (rendering {render_s:.1} s)");
+    let report = report_markdown(
+        &args,
+        &scene,
+        &table,
+        pair.as_ref(),
+        render_s,
+        total_s,
+        &runs,
+    );
+    std::fs::write(ws.join("report.md"), report)
+        .with_context(|| format!("writing {}", ws.join("report.md").display()))?;
+    eprintln!("done: {}", ws.display());
+    Ok(Outcome::Done)
+}
+
+fn p(path: &Path) -> String {
+    path.display().to_string()
+}
+
+/// Refuses a non-empty workspace without `overwrite`; with it, removes what an
+/// earlier demo wrote (and nothing else).
+fn prepare_workspace(ws: &Path, overwrite: bool) -> anyhow::Result<()> {
+    if ws.exists() {
+        if !ws.is_dir() {
+            bail!("{}: exists and is not a folder", ws.display());
+        }
+        let entries: Vec<_> = std::fs::read_dir(ws)
+            .with_context(|| format!("reading {}", ws.display()))?
+            .filter_map(|e| e.ok())
+            .collect();
+        if !entries.is_empty() {
+            if !overwrite {
+                bail!("{}: exists and is not empty; pass --overwrite to replace an earlier demo's outputs", ws.display());
+            }
+            for name in OUTPUTS {
+                let path = ws.join(name);
+                if path.is_dir() {
+                    std::fs::remove_dir_all(&path)
+                        .with_context(|| format!("removing {}", path.display()))?;
+                } else if path.exists() {
+                    std::fs::remove_file(&path)
+                        .with_context(|| format!("removing {}", path.display()))?;
+                }
+            }
+        }
+    }
+    std::fs::create_dir_all(ws).with_context(|| format!("creating {}", ws.display()))?;
+    Ok(())
+}
+
+fn check_colmap(colmap: &Path) -> anyhow::Result<()> {
+    let out = Command::new(colmap)
+        .arg("-h")
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .output();
+    match out {
+        Ok(_) => Ok(()),
+        Err(e) => bail!("cannot run colmap ({}): {e}; install it (apt-get install -y colmap) or pass --colmap_path", colmap.display()),
+    }
+}
+
+/// Runs `prog args`, appending stdout and stderr to `log`; returns the wall time (s).
+fn run_logged(prog: &Path, args: &[String], log: &Path) -> anyhow::Result<f64> {
+    use std::io::Write;
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("opening {}", log.display()))?;
+    writeln!(file, "$ {} {}", prog.display(), args.join(" "))
+        .with_context(|| format!("writing {}", log.display()))?;
+    let err_file = file
+        .try_clone()
+        .with_context(|| format!("opening {}", log.display()))?;
+    let t = Instant::now();
+    let status = Command::new(prog)
+        .args(args)
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .stdout(file)
+        .stderr(err_file)
+        .status()
+        .with_context(|| format!("starting {}", prog.display()))?;
+    let s = t.elapsed().as_secs_f64();
+    // tiepoint's exit code 1 means finished with some inputs skipped.
+    if !(status.success()
+        || status.code() == Some(1) && prog.file_name() != Some("colmap".as_ref()))
+    {
+        bail!(
+            "{} {} exited with {status}; see {}",
+            prog.display(),
+            args.first().map(String::as_str).unwrap_or(""),
+            log.display()
+        );
+    }
+    Ok(s)
+}
+
+/// The database of the tiepoint run gets one camera per image folder, as
+/// `colmap feature_extractor --ImageReader.single_camera_per_folder 1` creates them.
+fn create_cameras(db_path: &Path, scene: &RenderScene) -> anyhow::Result<()> {
+    let mut db =
+        Database::create(db_path).with_context(|| format!("creating {}", db_path.display()))?;
+    let mut writer = db.writer(false)?;
+    let mut folder_camera: BTreeMap<bool, u32> = BTreeMap::new();
+    for cam in &scene.cameras {
+        let camera_id = match folder_camera.get(&cam.aerial) {
+            Some(id) => *id,
+            None => {
+                let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+                let id = writer.add_camera(&CameraRecord {
+                    camera_id: 0,
+                    model: CameraModel::SimpleRadial,
+                    width: u64::from(cam.width),
+                    height: u64::from(cam.height),
+                    params: vec![1.2 * w.max(h), 0.5 * w, 0.5 * h, 0.0],
+                    prior_focal_length: false,
+                })?;
+                folder_camera.insert(cam.aerial, id);
+                id
+            }
+        };
+        writer.add_image(&ImageRecord {
+            image_id: 0,
+            name: cam.name.clone(),
+            camera_id,
+            priors: None,
+        })?;
+    }
+    writer.commit()?;
+    Ok(())
+}
+
+/// Counts the mapper's models and evaluates the one with most registered images.
+fn finish_method(
+    run: &mut MethodRun,
+    sparse: &Path,
+    gt: &crate::eval::gt::GroundTruth,
+    surface: &[[f64; 3]],
+) {
+    let mut best: Option<(usize, PathBuf)> = None;
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(sparse)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| p.is_dir())
+                .collect()
+        })
+        .unwrap_or_default();
+    dirs.sort();
+    for dir in dirs {
+        if let Ok(model) = read_model(&dir) {
+            run.num_models += 1;
+            let n = model.images.len();
+            if best.as_ref().is_none_or(|(m, _)| n > *m) {
+                best = Some((n, dir));
+            }
+        }
+    }
+    let Some((_, dir)) = best else {
+        run.failure = Some("the mapper wrote no model".into());
+        return;
+    };
+    match evaluate(&dir, gt, surface) {
+        Ok(e) => run.evaluated = Some(e),
+        Err(err) => run.failure = Some(format!("evaluation failed: {err:#}")),
+    }
+}
+
+fn evaluate(
+    dir: &Path,
+    gt: &crate::eval::gt::GroundTruth,
+    surface: &[[f64; 3]],
+) -> anyhow::Result<Evaluated> {
+    let model = read_model(dir).with_context(|| format!("reading {}", dir.display()))?;
+    let report =
+        evaluate_model(&model, gt).with_context(|| format!("evaluating {}", dir.display()))?;
+    let gt_from_model = align_to_ground_truth(&model, gt)?;
+    let points: Vec<[f64; 3]> = model
+        .points3d
+        .values()
+        .map(|pt| {
+            let q = gt_from_model.transform_point(&Vector3::from(pt.xyz));
+            [q.x, q.y, q.z]
+        })
+        .collect();
+    let cloud = cloud_to_cloud(&points, surface).ok();
+    Ok(Evaluated {
+        path: dir.to_path_buf(),
+        model,
+        report,
+        cloud,
+        gt_from_model,
+    })
+}
+
+fn registered_split(e: &Evaluated, scene: &RenderScene) -> (usize, usize) {
+    let names: Vec<&str> = e.model.images.values().map(|i| i.name.as_str()).collect();
+    let aerial = scene
+        .cameras
+        .iter()
+        .filter(|c| c.aerial && names.contains(&c.name.as_str()))
+        .count();
+    let ground = scene
+        .cameras
+        .iter()
+        .filter(|c| !c.aerial && names.contains(&c.name.as_str()))
+        .count();
+    (aerial, ground)
+}
+
+/// The comparison table (Markdown).
+fn comparison_table(runs: &[&MethodRun], scene: &RenderScene) -> String {
+    let n_aerial = scene.cameras.iter().filter(|c| c.aerial).count();
+    let n_ground = scene.cameras.len() - n_aerial;
+    let mut rows: Vec<(String, Vec<String>)> = Vec::new();
+    let mut row = |name: &str, f: &dyn Fn(&MethodRun) -> String| {
+        rows.push((name.to_string(), runs.iter().map(|r| f(r)).collect()));
+    };
+    let ev = |r: &MethodRun, f: &dyn Fn(&Evaluated) -> String| match &r.evaluated {
+        Some(e) => f(e),
+        None => r.failure.clone().unwrap_or_else(|| "-".into()),
+    };
+    row("models written by the mapper", &|r| {
+        r.num_models.to_string()
+    });
+    row(
+        &format!("registered images (of {})", scene.cameras.len()),
+        &|r| {
+            ev(r, &|e| {
+                e.report.statistics.num_registered_images.to_string()
+            })
+        },
+    );
+    row(
+        &format!("aerial / ground registered (of {n_aerial} / {n_ground})"),
+        &|r| {
+            ev(r, &|e| {
+                let (a, g) = registered_split(e, scene);
+                format!("{a} / {g}")
+            })
+        },
+    );
+    row("3D points", &|r| {
+        ev(r, &|e| e.report.statistics.num_points3d.to_string())
+    });
+    row("mean track length", &|r| {
+        ev(r, &|e| {
+            format!("{:.2}", e.report.statistics.mean_track_length)
+        })
+    });
+    row("mean reprojection error (px)", &|r| {
+        ev(r, &|e| {
+            format!("{:.3}", e.report.statistics.mean_reprojection_error)
+        })
+    });
+    row("camera position error mean / median / max (m)", &|r| {
+        ev(r, &|e| {
+            let s = &e.report.position_error;
+            format!("{:.3} / {:.3} / {:.3}", s.mean, s.median, s.max)
+        })
+    });
+    row("camera rotation error mean / median / max (deg)", &|r| {
+        ev(r, &|e| {
+            let s = &e.report.rotation_error_deg;
+            format!("{:.3} / {:.3} / {:.3}", s.mean, s.median, s.max)
+        })
+    });
+    row("cloud-to-surface distance mean / std (m)", &|r| {
+        ev(r, &|e| match &e.cloud {
+            Some(c) => format!("{:.3} / {:.3}", c.mean, c.std),
+            None => "-".into(),
+        })
+    });
+    row("wall time (s)", &|r| {
+        let parts: Vec<String> = r.times.iter().map(|(n, t)| format!("{n} {t:.0}")).collect();
+        format!("{:.0} ({})", r.total_time(), parts.join(" + "))
+    });
+    let mut out = String::new();
+    out.push_str("| metric |");
+    for r in runs {
+        out.push_str(&format!(" {} |", r.label));
+    }
+    out.push_str("\n|---|");
+    for _ in runs {
+        out.push_str("---|");
+    }
+    out.push('\n');
+    for (name, cells) in rows {
+        out.push_str(&format!("| {name} |"));
+        for c in cells {
+            out.push_str(&format!(" {c} |"));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// The aerial-ground pair drawn in matches.png with each method's inlier count.
+struct DrawnPair {
+    aerial: String,
+    ground: String,
+    tiepoint_inliers: usize,
+    sift_inliers: usize,
+}
+
+/// Inlier matches of the pair (by image name) as keypoint coordinates.
+fn pair_matches(db: &Database, a: &str, b: &str) -> anyhow::Result<Vec<([f32; 2], [f32; 2])>> {
+    let (Some(ia), Some(ib)) = (db.image_by_name(a)?, db.image_by_name(b)?) else {
+        return Ok(Vec::new());
+    };
+    let Some(g) = db.two_view_geometry(ia.image_id, ib.image_id)? else {
+        return Ok(Vec::new());
+    };
+    let (Some(ka), Some(kb)) = (db.keypoints(ia.image_id)?, db.keypoints(ib.image_id)?) else {
+        return Ok(Vec::new());
+    };
+    Ok(g.inlier_matches
+        .iter()
+        .filter_map(|m| Some((ka.xy(m[0] as usize)?, kb.xy(m[1] as usize)?)))
+        .collect())
+}
+
+fn hue(i: usize) -> Color {
+    let h = (i as f64 * 0.618_034).fract() * 6.0;
+    let x = (1.0 - (h % 2.0 - 1.0).abs()) * 255.0;
+    let x = x as u8;
+    match h as u32 {
+        0 => [255, x, 0],
+        1 => [x, 255, 0],
+        2 => [0, 255, x],
+        3 => [0, x, 255],
+        4 => [x, 0, 255],
+        _ => [255, 0, x],
+    }
+}
+
+/// matches.png: the aerial-ground pair with most tiepoint inliers, aerial image left,
+/// ground image right; top row tiepoint's inlier matches, bottom row SIFT's, at most
+/// 200 lines each (evenly subsampled). Keypoints are in COLMAP pixels, drawn in the
+/// pixel `floor(x), floor(y)` (first pixel centre at 0.5).
+fn draw_matches(
+    out: &Path,
+    images: &Path,
+    tp_db: &Path,
+    sift_db: &Path,
+    scene: &RenderScene,
+) -> anyhow::Result<Option<DrawnPair>> {
+    let tp = Database::open_read_only(tp_db)?;
+    let mut best: Option<(usize, String, String)> = None;
+    for a in scene.cameras.iter().filter(|c| c.aerial) {
+        for g in scene.cameras.iter().filter(|c| !c.aerial) {
+            let n = pair_matches(&tp, &a.name, &g.name)?.len();
+            if best.as_ref().is_none_or(|(m, _, _)| n > *m) {
+                best = Some((n, a.name.clone(), g.name.clone()));
+            }
+        }
+    }
+    let Some((_, a, g)) = best else {
+        return Ok(None);
+    };
+    let sift_matches = match Database::open_read_only(sift_db) {
+        Ok(db) => pair_matches(&db, &a, &g)?,
+        Err(_) => Vec::new(),
+    };
+    let tp_matches = pair_matches(&tp, &a, &g)?;
+    let img_a = image::open(images.join(&a))
+        .with_context(|| format!("reading {a}"))?
+        .to_rgb8();
+    let img_g = image::open(images.join(&g))
+        .with_context(|| format!("reading {g}"))?
+        .to_rgb8();
+    let (w, h) = (img_a.width(), img_a.height());
+    let gap = 8;
+    let mut canvas = Canvas::new(2 * w, 2 * h + gap, [255, 255, 255]);
+    for (row, matches) in [&tp_matches, &sift_matches].iter().enumerate() {
+        let y0 = (row as u32 * (h + gap)) as i64;
+        canvas.blit(&img_a, 0, y0);
+        canvas.blit(&img_g, i64::from(w), y0);
+        let step = (matches.len() / 200).max(1);
+        for (i, (pa, pg)) in matches.iter().step_by(step).enumerate() {
+            let c = hue(i);
+            let a_px = [f64::from(pa[0]), f64::from(pa[1]) + y0 as f64];
+            let g_px = [
+                f64::from(pg[0]) + f64::from(w),
+                f64::from(pg[1]) + y0 as f64,
+            ];
+            canvas.line(a_px, g_px, c);
+            canvas.disc(a_px, 2.0, c);
+            canvas.disc(g_px, 2.0, c);
+        }
+    }
+    canvas.save_png(out)?;
+    Ok(Some(DrawnPair {
+        aerial: a,
+        ground: g,
+        tiepoint_inliers: tp_matches.len(),
+        sift_inliers: sift_matches.len(),
+    }))
+}
+
+/// cameras_top.png: one panel per run (left SIFT, right tiepoint refined), north up:
+/// building footprints grey, GT aerial centres blue circles, GT ground centres green
+/// circles, each registered camera's aligned estimate a red cross with its error
+/// vector magnified 100x in orange.
+fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow::Result<()> {
+    let panel = 600u32;
+    let gap = 8u32;
+    let mut canvas = Canvas::new(
+        panel * runs.len() as u32 + gap * (runs.len() as u32 - 1),
+        panel,
+        [255, 255, 255],
+    );
+    let extent = scene
+        .cameras
+        .iter()
+        .map(|c| {
+            let x = c.center_in_world();
+            x.x.abs().max(x.y.abs())
+        })
+        .fold(10.0, f64::max)
+        * 1.1;
+    let s = f64::from(panel) / (2.0 * extent);
+    for (k, run) in runs.iter().enumerate() {
+        let x0 = f64::from(k as u32 * (panel + gap));
+        let to_px = |v: &Vector3<f64>| [x0 + (v.x + extent) * s, (extent - v.y) * s];
+        // Panel frame.
+        let frame: Color = [120, 120, 120];
+        let (l, r) = (x0, x0 + f64::from(panel) - 1.0);
+        canvas.line([l, 0.0], [r, 0.0], frame);
+        canvas.line(
+            [l, f64::from(panel) - 1.0],
+            [r, f64::from(panel) - 1.0],
+            frame,
+        );
+        canvas.line([l, 0.0], [l, f64::from(panel) - 1.0], frame);
+        canvas.line([r, 0.0], [r, f64::from(panel) - 1.0], frame);
+        for b in &scene.buildings {
+            let c = b.corners_in_world();
+            // Fill by scanning the footprint in building coordinates.
+            let [hx, hy] = b.half_size;
+            let n = 60;
+            for i in 0..=n {
+                for j in 0..=n {
+                    let local = Vector3::new(
+                        -hx + 2.0 * hx * f64::from(i) / f64::from(n),
+                        -hy + 2.0 * hy * f64::from(j) / f64::from(n),
+                        0.0,
+                    );
+                    let px = to_px(&b.to_world(&local));
+                    canvas.disc(px, 1.0, [200, 200, 200]);
+                }
+            }
+            for e in 0..4 {
+                canvas.line(to_px(&c[e]), to_px(&c[(e + 1) % 4]), [90, 90, 90]);
+            }
+        }
+        for cam in &scene.cameras {
+            let color = if cam.aerial {
+                [30, 80, 220]
+            } else {
+                [20, 160, 40]
+            };
+            canvas.circle(to_px(&cam.center_in_world()), 6.0, color);
+            canvas.circle(to_px(&cam.center_in_world()), 5.0, color);
+        }
+        let Some(e) = &run.evaluated else {
+            continue;
+        };
+        for image in e.model.images.values() {
+            let Some(cam) = scene.cameras.iter().find(|c| c.name == image.name) else {
+                continue;
+            };
+            let center = Rigid3::from_colmap(image.qvec, image.tvec).camera_center_in_world();
+            let est = e.gt_from_model.transform_point(&center);
+            let gt_c = cam.center_in_world();
+            let magnified = gt_c + (est - gt_c) * 100.0;
+            canvas.thick_line(to_px(&gt_c), to_px(&magnified), 2, [255, 140, 0]);
+            canvas.cross(to_px(&est), 4.0, [220, 20, 20]);
+        }
+    }
+    canvas.save_png(out)?;
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn report_markdown(
+    args: &DemoArgs,
+    scene: &RenderScene,
+    table: &str,
+    pair: Option<&DrawnPair>,
+    render_s: f64,
+    total_s: f64,
+    runs: &[&MethodRun],
+) -> String {
+    let o = &scene.options;
+    let mut md = String::new();
+    md.push_str("# tiepoint demo: rendered aerial-ground scene\n\n");
+    md.push_str(&format!(
+        "Command: `tiepoint demo --workspace_path {} --seed {}`. Scene: {} oblique aerial images \
+         (tilt {}° from nadir, altitude about {} m, focal {} px, rolled up to ±{}° about the optical axis) \
+         and {} street-level images (height {} m, focal {} px) of {}x{} px, {} buildings, \
+         rendered with {}x{} supersampling in {:.1} s. Ground truth: `scene/gt/` (COLMAP text model, \
+         first pixel centre at 0.5) and `scene/gt_surface.ply`.\n\n",
+        args.workspace_path.display(),
+        args.seed,
+        scene.cameras.iter().filter(|c| c.aerial).count(),
+        o.aerial_tilt_deg,
+        o.aerial_altitude,
+        o.aerial_focal,
+        o.aerial_max_roll_deg,
+        scene.cameras.iter().filter(|c| !c.aerial).count(),
+        o.ground_camera_height,
+        o.ground_focal,
+        o.width,
+        o.height,
+        scene.buildings.len(),
+        o.supersampling,
+        o.supersampling,
+        render_s
+    ));
+    md.push_str(
+        "Both methods: the same images, one camera per folder (aerial, ground; SIMPLE_RADIAL, \
+         focal prior 1.2·max(w, h)), exhaustive pairs, COLMAP 3.8 `mapper` with defaults. \
+         SIFT: `colmap feature_extractor` + `exhaustive_matcher` (CPU). tiepoint: `tiepoint match` \
+         (XFeat, track connection, rotation search) + `colmap mapper` + `tiepoint refine`. \
+         The largest model of each run is evaluated; camera centres are aligned to the ground \
+         truth by a least-squares similarity.\n\n",
+    );
+    md.push_str(table);
+    md.push_str(&format!(
+        "\nDemo wall time (rendering included): {total_s:.1} s.\n\n"
+    ));
+    for r in runs {
+        if let Some(e) = &r.evaluated {
+            if !e.report.unregistered.is_empty() {
+                md.push_str(&format!(
+                    "{} did not register: {}.\n\n",
+                    r.label,
+                    e.report.unregistered.join(", ")
+                ));
+            }
+        }
+    }
+    md.push_str("## Pictures\n\n");
+    match pair {
+        Some(pr) => md.push_str(&format!(
+            "![matches](matches.png)\n\n`matches.png`: the aerial-ground pair with most tiepoint inliers, \
+             {} (left) and {} (right). Top: tiepoint's {} inlier matches; bottom: SIFT's {} \
+             (at most 200 lines drawn each).\n\n",
+            pr.aerial, pr.ground, pr.tiepoint_inliers, pr.sift_inliers
+        )),
+        None => md.push_str("`matches.png`: not drawn (no aerial-ground pair in the tiepoint database).\n\n"),
+    }
+    md.push_str(
+        "![cameras](cameras_top.png)\n\n`cameras_top.png`: top view, north up. Left: COLMAP SIFT; right: \
+         tiepoint (refined). Grey: building footprints. Blue circles: ground truth aerial camera \
+         centres; green circles: ground truth street-level centres; red crosses: estimated centres \
+         after the similarity alignment; orange: the position error vector magnified 100x. A circle \
+         without a cross is an image the method did not register.\n",
+    );
+    md
+}

@@ -1,0 +1,872 @@
+//! A rendered aerial-ground scene with exact ground truth: box buildings with
+//! procedural facades on a textured ground, seen by oblique aerial cameras high above
+//! and by ground cameras at street level, ray cast on the CPU with supersampling.
+//!
+//! Decisions and assumptions:
+//! - World frame: metres, `z` up, ground plane `z = 0`, buildings around the origin
+//!   (one per quadrant of a street cross, a ring road around them). Camera frames are
+//!   COLMAP's (x right, y down, z forward); poses are `cam_from_world`.
+//! - Cameras are PINHOLE (no distortion) with the principal point at the image centre.
+//!   Pixel convention: COLMAP's, the centre of the first pixel is (0.5, 0.5); pixel
+//!   `(col, row)` covers `[col, col + 1) x [row, row + 1)` and its samples are the
+//!   `n x n` sub-pixel centres `col + (i + 0.5) / n`. A world point projecting to
+//!   COLMAP coordinates `(x, y)` is drawn in pixel `(floor(x), floor(y))`.
+//! - Aerial cameras: on a circle around the scene, looking at it with a tilt of
+//!   `aerial_tilt_deg` from nadir, headings all round the circle and a random roll
+//!   about the optical axis of up to `aerial_max_roll_deg` (a drone's yaw and mount),
+//!   so aerial images are rotated in-plane relative to the upright ground images.
+//!   Ground cameras: on the ring road at eye height, looking towards the centre
+//!   with jittered heading and a slight upward pitch. With the defaults the ground
+//!   sampling distance on the facades is about 1.5–3.5 cm for ground images (8–20 m
+//!   away) and about 6–7 cm for aerial ones (about 52 m away): 2–4x apart.
+//! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
+//!   light; the sky is a gradient. 8-bit output with gamma 2.2; images are PNG.
+//! - Everything depends only on the seed and the options; pixels are independent,
+//!   so the rayon-parallel render is identical bit for bit to a serial one.
+//! - The ground truth surface is the visible part of the geometry sampled on a
+//!   regular lattice (facades and roofs every `surface_spacing` m, ground every
+//!   `2 * surface_spacing` m within `ground_extent` of the centre), with colours.
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+
+use super::render_texture::{
+    facade_color, ground_color, roof_color, sky_color, FacadeStyle, GroundKind, Rgb,
+};
+use crate::colmap::model::ply::{write_ply, PlyPrecision, PointCloud};
+use crate::colmap::model::{write_model, ModelFormat};
+use crate::colmap::{Camera, CameraModel, Image, Reconstruction};
+use crate::geometry::rigid3::Rigid3;
+use crate::util::rng::Rng;
+
+/// What can go wrong while building or writing the rendered scene.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("invalid render option `{field}`: {reason}")]
+    InvalidOption { field: &'static str, reason: String },
+    #[error("camera of image {name} is inside or too close to building {building}")]
+    CameraInsideBuilding { name: String, building: usize },
+    #[error(transparent)]
+    Model(#[from] crate::colmap::model::ModelError),
+    #[error("{}: {action}: {source}", path.display())]
+    Io {
+        path: std::path::PathBuf,
+        action: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("encoding image {name}: {source}")]
+    Encode {
+        name: String,
+        #[source]
+        source: image::ImageError,
+    },
+}
+
+/// Options of the rendered scene; [`RenderOptions::default`] is the demo's scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOptions {
+    /// Seed of every random choice (layout, styles, cameras, textures).
+    pub seed: u64,
+    /// Image width and height (pixels), both groups.
+    pub width: u32,
+    pub height: u32,
+    /// Supersampling: `n x n` rays per pixel.
+    pub supersampling: u32,
+    /// Number of aerial images.
+    pub num_aerial: usize,
+    /// Altitude of the aerial cameras above the ground (m).
+    pub aerial_altitude: f64,
+    /// Tilt of the aerial optical axes from nadir (degrees).
+    pub aerial_tilt_deg: f64,
+    /// Largest roll of an aerial camera about its optical axis (degrees).
+    pub aerial_max_roll_deg: f64,
+    /// Focal length of the aerial camera (pixels).
+    pub aerial_focal: f64,
+    /// Number of ground images.
+    pub num_ground: usize,
+    /// Radius of the circle (ring road) the ground cameras stand on (m).
+    pub ground_ring_radius: f64,
+    /// Height of the ground cameras (m).
+    pub ground_camera_height: f64,
+    /// Focal length of the ground camera (pixels).
+    pub ground_focal: f64,
+    /// Spacing of the ground truth surface lattice on buildings (m).
+    pub surface_spacing: f64,
+    /// Half size of the square of ground sampled into the ground truth surface (m).
+    pub ground_extent: f64,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            seed: 0,
+            width: 800,
+            height: 600,
+            supersampling: 3,
+            num_aerial: 10,
+            aerial_altitude: 45.0,
+            aerial_tilt_deg: 45.0,
+            aerial_max_roll_deg: 60.0,
+            aerial_focal: 800.0,
+            num_ground: 14,
+            ground_ring_radius: 31.0,
+            ground_camera_height: 1.7,
+            ground_focal: 620.0,
+            surface_spacing: 0.25,
+            ground_extent: 60.0,
+        }
+    }
+}
+
+impl RenderOptions {
+    /// Checks every field's range.
+    pub fn check(&self) -> Result<(), RenderError> {
+        let bad = |field, reason: &str| {
+            Err(RenderError::InvalidOption {
+                field,
+                reason: reason.to_string(),
+            })
+        };
+        if self.width < 16 || self.height < 16 {
+            return bad("width/height", "images must be at least 16x16 pixels");
+        }
+        if !(1..=8).contains(&self.supersampling) {
+            return bad("supersampling", "must be 1 to 8");
+        }
+        if self.num_aerial + self.num_ground < 2 {
+            return bad("num_aerial/num_ground", "need at least two images");
+        }
+        if !(self.aerial_tilt_deg >= 0.0 && self.aerial_tilt_deg < 80.0) {
+            return bad("aerial_tilt_deg", "must be in [0, 80)");
+        }
+        if !(self.aerial_altitude > 30.0) {
+            return bad(
+                "aerial_altitude",
+                "must be well above the buildings (> 30 m)",
+            );
+        }
+        if !(self.ground_ring_radius >= 27.0) {
+            return bad(
+                "ground_ring_radius",
+                "must be at least 27 m (outside the buildings)",
+            );
+        }
+        for (field, v) in [
+            ("aerial_focal", self.aerial_focal),
+            ("ground_focal", self.ground_focal),
+            ("ground_camera_height", self.ground_camera_height),
+            ("surface_spacing", self.surface_spacing),
+            ("ground_extent", self.ground_extent),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, "must be positive");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A box building: footprint centred at `center`, rotated by `yaw` about `z`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderBuilding {
+    pub center: [f64; 2],
+    pub half_size: [f64; 2],
+    pub yaw: f64,
+    pub height: f64,
+    pub style: FacadeStyle,
+}
+
+impl RenderBuilding {
+    /// World point to the building frame (origin at the footprint centre on the ground).
+    pub fn to_local(&self, point_in_world: &Vector3<f64>) -> Vector3<f64> {
+        let (s, c) = self.yaw.sin_cos();
+        let dx = point_in_world.x - self.center[0];
+        let dy = point_in_world.y - self.center[1];
+        Vector3::new(c * dx + s * dy, -s * dx + c * dy, point_in_world.z)
+    }
+
+    /// Building-frame vector to the world frame.
+    pub fn dir_to_world(&self, v_local: &Vector3<f64>) -> Vector3<f64> {
+        let (s, c) = self.yaw.sin_cos();
+        Vector3::new(
+            c * v_local.x - s * v_local.y,
+            s * v_local.x + c * v_local.y,
+            v_local.z,
+        )
+    }
+
+    /// Building-frame point to the world frame.
+    pub fn to_world(&self, p_local: &Vector3<f64>) -> Vector3<f64> {
+        let v = self.dir_to_world(p_local);
+        Vector3::new(v.x + self.center[0], v.y + self.center[1], p_local.z)
+    }
+
+    /// The eight corners in the world frame (bottom four then top four).
+    pub fn corners_in_world(&self) -> [Vector3<f64>; 8] {
+        let [hx, hy] = self.half_size;
+        let mut out = [Vector3::zeros(); 8];
+        for (i, (sx, sy)) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+            .iter()
+            .enumerate()
+        {
+            out[i] = self.to_world(&Vector3::new(sx * hx, sy * hy, 0.0));
+            out[i + 4] = self.to_world(&Vector3::new(sx * hx, sy * hy, self.height));
+        }
+        out
+    }
+
+    /// Entry distance and face (0 +x, 1 -x, 2 +y, 3 -y, 4 roof) of a ray from outside.
+    fn intersect(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<(f64, usize)> {
+        let o = self.to_local(origin);
+        let (s, c) = self.yaw.sin_cos();
+        let d = Vector3::new(c * dir.x + s * dir.y, -s * dir.x + c * dir.y, dir.z);
+        let lo = [-self.half_size[0], -self.half_size[1], 0.0];
+        let hi = [self.half_size[0], self.half_size[1], self.height];
+        let mut t_near = f64::NEG_INFINITY;
+        let mut t_far = f64::INFINITY;
+        let mut face = 0;
+        for axis in 0..3 {
+            if d[axis].abs() < 1e-12 {
+                if o[axis] < lo[axis] || o[axis] > hi[axis] {
+                    return None;
+                }
+                continue;
+            }
+            let t1 = (lo[axis] - o[axis]) / d[axis];
+            let t2 = (hi[axis] - o[axis]) / d[axis];
+            let (ta, tb, entry_face) = if t1 < t2 {
+                // Entering through the low side.
+                (t1, t2, [1, 3, 5][axis])
+            } else {
+                (t2, t1, [0, 2, 4][axis])
+            };
+            if ta > t_near {
+                t_near = ta;
+                face = entry_face;
+            }
+            t_far = t_far.min(tb);
+        }
+        if t_near > t_far || t_near <= 1e-9 || face == 5 {
+            return None;
+        }
+        Some((t_near, face))
+    }
+}
+
+/// One camera of the rendered scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderCamera {
+    /// Image file name relative to the images folder (`aerial/…` or `ground/…`).
+    pub name: String,
+    pub aerial: bool,
+    pub focal: f64,
+    pub width: u32,
+    pub height: u32,
+    pub cam_from_world: Rigid3,
+}
+
+impl RenderCamera {
+    /// COLMAP pixel coordinates of a world point, `None` behind the camera.
+    pub fn project(&self, point_in_world: &Vector3<f64>) -> Option<[f64; 2]> {
+        let p = self.cam_from_world.transform_point(point_in_world);
+        if p.z <= 1e-9 {
+            return None;
+        }
+        Some([
+            self.focal * p.x / p.z + 0.5 * f64::from(self.width),
+            self.focal * p.y / p.z + 0.5 * f64::from(self.height),
+        ])
+    }
+
+    /// Unit ray direction in the world through COLMAP pixel coordinates `(x, y)`.
+    pub fn ray_in_world(&self, x: f64, y: f64) -> Vector3<f64> {
+        let d_cam = Vector3::new(
+            (x - 0.5 * f64::from(self.width)) / self.focal,
+            (y - 0.5 * f64::from(self.height)) / self.focal,
+            1.0,
+        );
+        (self.cam_from_world.rotation.inverse() * d_cam).normalize()
+    }
+
+    pub fn center_in_world(&self) -> Vector3<f64> {
+        self.cam_from_world.camera_center_in_world()
+    }
+}
+
+/// What a ray hit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HitSurface {
+    Ground,
+    /// Facade `face` (0 +x, 1 -x, 2 +y, 3 -y in the building frame) of a building.
+    Facade {
+        building: usize,
+        face: usize,
+    },
+    Roof {
+        building: usize,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    pub t: f64,
+    pub surface: HitSurface,
+    pub point_in_world: Vector3<f64>,
+    pub normal_in_world: Vector3<f64>,
+}
+
+/// The rendered scene: layout, materials, sun and cameras.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderScene {
+    pub options: RenderOptions,
+    pub buildings: Vec<RenderBuilding>,
+    /// Unit vector towards the sun.
+    pub sun_in_world: Vector3<f64>,
+    pub cameras: Vec<RenderCamera>,
+    /// Half width of the streets of the cross (m).
+    pub street_half_width: f64,
+    texture_seed: u64,
+}
+
+/// Camera rotation looking along `forward` with image "up" towards world `z`, rolled
+/// by `roll` radians about the optical axis. Returns `cam_from_world`'s rotation.
+fn look_rotation(forward: &Vector3<f64>, roll: f64) -> Matrix3<f64> {
+    let z = forward.normalize();
+    let up = Vector3::z();
+    let x = z.cross(&up).normalize();
+    let y = z.cross(&x);
+    let (s, c) = roll.sin_cos();
+    let xr = x * c + y * s;
+    let yr = -x * s + y * c;
+    // Rows of cam_from_world are the camera axes in the world.
+    Matrix3::from_rows(&[xr.transpose(), yr.transpose(), z.transpose()])
+}
+
+impl RenderScene {
+    /// Draws the scene for `options` (deterministic in `options.seed`).
+    pub fn generate(options: &RenderOptions) -> Result<RenderScene, RenderError> {
+        options.check()?;
+        let mut rng = Rng::new(options.seed ^ 0x5EED_0F_A3E1A1);
+        let street_half_width = 4.5;
+        let mut buildings = Vec::new();
+        let palettes: [Rgb; 6] = [
+            [0.62, 0.55, 0.44],
+            [0.70, 0.66, 0.58],
+            [0.55, 0.52, 0.50],
+            [0.66, 0.50, 0.36],
+            [0.72, 0.70, 0.64],
+            [0.58, 0.60, 0.52],
+        ];
+        for (q, (sx, sy)) in [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)]
+            .iter()
+            .enumerate()
+        {
+            let half_size = [rng.range(4.0, 6.0), rng.range(4.0, 6.0)];
+            let yaw = rng.range(-10.0, 10.0).to_radians();
+            // Keep the footprint (rotated) clear of the street cross by 1 m.
+            let reach = half_size[0].max(half_size[1]) * 1.2;
+            let d = (street_half_width + 1.0 + reach).max(rng.range(11.0, 13.0));
+            let brick = rng.uniform() < 0.5;
+            let wall = if brick {
+                let r = rng.range(0.45, 0.6);
+                [r, r * rng.range(0.45, 0.6), r * rng.range(0.3, 0.4)]
+            } else {
+                palettes[rng.below(palettes.len() as u64) as usize]
+            };
+            let style = FacadeStyle {
+                brick,
+                wall,
+                frame: if rng.uniform() < 0.5 {
+                    [0.85, 0.85, 0.82]
+                } else {
+                    [0.2, 0.2, 0.22]
+                },
+                floor_height: rng.range(3.0, 3.6),
+                bay_width: rng.range(2.6, 3.6),
+                window_size: [rng.range(1.0, 1.6), rng.range(1.3, 1.8)],
+                sill: rng.range(0.8, 1.0),
+                blank_probability: rng.range(0.05, 0.2),
+                roof: {
+                    let g = rng.range(0.35, 0.55);
+                    [g, g * rng.range(0.9, 1.0), g * rng.range(0.85, 1.0)]
+                },
+                seed: options.seed.wrapping_mul(1000).wrapping_add(q as u64),
+            };
+            buildings.push(RenderBuilding {
+                center: [sx * d, sy * d],
+                half_size,
+                yaw,
+                height: rng.range(10.0, 22.0),
+                style,
+            });
+        }
+        let sun_azimuth = rng.range(0.0, std::f64::consts::TAU);
+        let sun_elevation = 50f64.to_radians();
+        let sun_in_world = Vector3::new(
+            sun_elevation.cos() * sun_azimuth.cos(),
+            sun_elevation.cos() * sun_azimuth.sin(),
+            sun_elevation.sin(),
+        );
+
+        let mut cameras = Vec::new();
+        let (w, h) = (options.width, options.height);
+        for i in 0..options.num_aerial {
+            let azimuth = std::f64::consts::TAU * i as f64 / options.num_aerial as f64
+                + rng.range(-10.0, 10.0).to_radians();
+            let tilt = (options.aerial_tilt_deg + rng.range(-3.0, 3.0)).to_radians();
+            let target = Vector3::new(rng.range(-4.0, 4.0), rng.range(-4.0, 4.0), 6.0);
+            // Direction from the camera to the target, `tilt` away from nadir.
+            let forward = Vector3::new(
+                -azimuth.cos() * tilt.sin(),
+                -azimuth.sin() * tilt.sin(),
+                -tilt.cos(),
+            );
+            let altitude = options.aerial_altitude + rng.range(-5.0, 5.0);
+            let dist = (altitude - target.z) / tilt.cos();
+            let center = target - forward * dist;
+            let roll = rng
+                .range(-options.aerial_max_roll_deg, options.aerial_max_roll_deg)
+                .to_radians();
+            let rotation = look_rotation(&forward, roll);
+            cameras.push(RenderCamera {
+                name: format!("aerial/a{i:02}.png"),
+                aerial: true,
+                focal: options.aerial_focal,
+                width: w,
+                height: h,
+                cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
+            });
+        }
+        for j in 0..options.num_ground {
+            let azimuth = std::f64::consts::TAU * (j as f64 + 0.5) / options.num_ground as f64
+                + rng.range(-8.0, 8.0).to_radians();
+            let radius = options.ground_ring_radius + rng.range(-1.5, 1.5);
+            let center = Vector3::new(
+                radius * azimuth.cos(),
+                radius * azimuth.sin(),
+                options.ground_camera_height,
+            );
+            let heading = azimuth + std::f64::consts::PI + rng.range(-15.0, 15.0).to_radians();
+            let pitch = rng.range(7.0, 13.0).to_radians();
+            let forward = Vector3::new(
+                heading.cos() * pitch.cos(),
+                heading.sin() * pitch.cos(),
+                pitch.sin(),
+            );
+            let roll = rng.range(-2.0, 2.0).to_radians();
+            let rotation = look_rotation(&forward, roll);
+            cameras.push(RenderCamera {
+                name: format!("ground/g{j:02}.png"),
+                aerial: false,
+                focal: options.ground_focal,
+                width: w,
+                height: h,
+                cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
+            });
+        }
+        let scene = RenderScene {
+            options: options.clone(),
+            buildings,
+            sun_in_world,
+            cameras,
+            street_half_width,
+            texture_seed: rng.next_u64(),
+        };
+        for cam in &scene.cameras {
+            let c = cam.center_in_world();
+            for (b, building) in scene.buildings.iter().enumerate() {
+                let l = building.to_local(&c);
+                if l.x.abs() < building.half_size[0] + 1.0
+                    && l.y.abs() < building.half_size[1] + 1.0
+                    && l.z < building.height + 1.0
+                {
+                    return Err(RenderError::CameraInsideBuilding {
+                        name: cam.name.clone(),
+                        building: b,
+                    });
+                }
+            }
+        }
+        Ok(scene)
+    }
+
+    /// The nearest surface a ray from `origin` along unit `dir` hits.
+    pub fn cast(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
+        let mut best: Option<(f64, HitSurface, Vector3<f64>)> = None;
+        if dir.z < -1e-12 && origin.z > 0.0 {
+            let t = -origin.z / dir.z;
+            best = Some((t, HitSurface::Ground, Vector3::z()));
+        }
+        for (b, building) in self.buildings.iter().enumerate() {
+            if let Some((t, face)) = building.intersect(origin, dir) {
+                if best.as_ref().is_none_or(|(bt, _, _)| t < *bt) {
+                    let (surface, n_local) = match face {
+                        0 => (
+                            HitSurface::Facade {
+                                building: b,
+                                face: 0,
+                            },
+                            Vector3::x(),
+                        ),
+                        1 => (
+                            HitSurface::Facade {
+                                building: b,
+                                face: 1,
+                            },
+                            -Vector3::x(),
+                        ),
+                        2 => (
+                            HitSurface::Facade {
+                                building: b,
+                                face: 2,
+                            },
+                            Vector3::y(),
+                        ),
+                        3 => (
+                            HitSurface::Facade {
+                                building: b,
+                                face: 3,
+                            },
+                            -Vector3::y(),
+                        ),
+                        _ => (HitSurface::Roof { building: b }, Vector3::z()),
+                    };
+                    best = Some((t, surface, building.dir_to_world(&n_local)));
+                }
+            }
+        }
+        best.map(|(t, surface, normal_in_world)| Hit {
+            t,
+            surface,
+            point_in_world: origin + dir * t,
+            normal_in_world,
+        })
+    }
+
+    /// Whether a straight path from `point` towards the sun is blocked by a building.
+    fn in_shadow(&self, point: &Vector3<f64>, normal: &Vector3<f64>) -> bool {
+        let origin = point + normal * 1e-4;
+        self.buildings
+            .iter()
+            .any(|b| b.intersect(&origin, &self.sun_in_world).is_some())
+    }
+
+    /// What kind of ground lies at `(x, y)`, with the lane offset and the along-street
+    /// coordinate of the nearest street.
+    fn ground_kind(&self, x: f64, y: f64) -> (GroundKind, f64, f64) {
+        let r = (x * x + y * y).sqrt();
+        let ring_mid = self.options.ground_ring_radius;
+        let ring = (r - ring_mid, ring_mid * y.atan2(x));
+        let cross_x = (x, y); // street along y, lane offset x
+        let cross_y = (y, -x); // street along x, lane offset y
+        let mut best = ring;
+        for cand in [cross_x, cross_y] {
+            if cand.0.abs() < best.0.abs() && r < ring_mid {
+                best = cand;
+            }
+        }
+        let hw = self.street_half_width;
+        if best.0.abs() < hw {
+            return (GroundKind::Street, best.0, best.1);
+        }
+        let near_building = self.buildings.iter().any(|b| {
+            let l = b.to_local(&Vector3::new(x, y, 0.0));
+            l.x.abs() < b.half_size[0] + 2.5 && l.y.abs() < b.half_size[1] + 2.5
+        });
+        if near_building || best.0.abs() < hw + 2.0 {
+            (GroundKind::Sidewalk, best.0, best.1)
+        } else {
+            (GroundKind::Grass, best.0, best.1)
+        }
+    }
+
+    /// Unshaded material colour of a surface point seen with sample size `footprint`.
+    pub fn albedo(
+        &self,
+        surface: HitSurface,
+        point_in_world: &Vector3<f64>,
+        footprint: f64,
+    ) -> Rgb {
+        match surface {
+            HitSurface::Ground => {
+                let (kind, lane, along) = self.ground_kind(point_in_world.x, point_in_world.y);
+                ground_color(
+                    self.texture_seed,
+                    kind,
+                    point_in_world.x,
+                    point_in_world.y,
+                    lane,
+                    along,
+                    footprint,
+                )
+            }
+            HitSurface::Facade { building, face } => {
+                let b = &self.buildings[building];
+                let l = b.to_local(point_in_world);
+                let [hx, hy] = b.half_size;
+                // u runs left to right seen from outside the face.
+                let (u, width) = match face {
+                    0 => (l.y + hy, 2.0 * hy),
+                    1 => (hy - l.y, 2.0 * hy),
+                    2 => (hx - l.x, 2.0 * hx),
+                    _ => (l.x + hx, 2.0 * hx),
+                };
+                facade_color(&b.style, face as u64, u, l.z, width, b.height, footprint)
+            }
+            HitSurface::Roof { building } => {
+                let b = &self.buildings[building];
+                let l = b.to_local(point_in_world);
+                roof_color(&b.style, l.x, l.y, b.half_size, footprint)
+            }
+        }
+    }
+
+    /// Shaded linear colour seen along a ray whose samples are `pixel_angle` radians apart.
+    fn shade(&self, origin: &Vector3<f64>, dir: &Vector3<f64>, pixel_angle: f64) -> Rgb {
+        let Some(hit) = self.cast(origin, dir) else {
+            return sky_color(dir.z);
+        };
+        let cos_view = hit.normal_in_world.dot(dir).abs().max(0.05);
+        let footprint = hit.t * pixel_angle / cos_view;
+        let albedo = self.albedo(hit.surface, &hit.point_in_world, footprint);
+        let lambert = hit.normal_in_world.dot(&self.sun_in_world).max(0.0);
+        let lit = if lambert > 0.0 && !self.in_shadow(&hit.point_in_world, &hit.normal_in_world) {
+            lambert
+        } else {
+            0.0
+        };
+        let light = 0.35 + 0.9 * lit;
+        // Distance haze.
+        let haze = 1.0 - (-hit.t / 900.0).exp();
+        let c = [albedo[0] * light, albedo[1] * light, albedo[2] * light];
+        let sky = sky_color(0.3);
+        [
+            c[0] + (sky[0] - c[0]) * haze,
+            c[1] + (sky[1] - c[1]) * haze,
+            c[2] + (sky[2] - c[2]) * haze,
+        ]
+    }
+
+    /// Renders the image of camera `index` as 8-bit RGB rows (top row first).
+    pub fn render(&self, index: usize) -> image::RgbImage {
+        let cam = &self.cameras[index];
+        let n = self.options.supersampling;
+        let origin = cam.center_in_world();
+        let pixel_angle = 1.0 / (cam.focal * f64::from(n));
+        let (w, h) = (cam.width, cam.height);
+        let rows: Vec<Vec<u8>> = (0..h)
+            .into_par_iter()
+            .map(|row| {
+                let mut out = Vec::with_capacity(3 * w as usize);
+                for col in 0..w {
+                    let mut acc = [0.0; 3];
+                    for sy in 0..n {
+                        for sx in 0..n {
+                            let x = f64::from(col) + (f64::from(sx) + 0.5) / f64::from(n);
+                            let y = f64::from(row) + (f64::from(sy) + 0.5) / f64::from(n);
+                            let dir = cam.ray_in_world(x, y);
+                            let c = self.shade(&origin, &dir, pixel_angle);
+                            for k in 0..3 {
+                                acc[k] += c[k];
+                            }
+                        }
+                    }
+                    let norm = 1.0 / f64::from(n * n);
+                    for a in acc {
+                        out.push(encode_channel(a * norm));
+                    }
+                }
+                out
+            })
+            .collect();
+        let data: Vec<u8> = rows.into_iter().flatten().collect();
+        // Length is width * height * 3 by construction.
+        image::RgbImage::from_raw(w, h, data).unwrap_or_else(|| image::RgbImage::new(w, h))
+    }
+
+    /// The ground truth as a COLMAP model: camera 1 (aerial) and 2 (ground), PINHOLE,
+    /// principal point at the image centre in COLMAP's convention; images 1.. in
+    /// camera order with their poses; no 2D or 3D points.
+    pub fn ground_truth(&self) -> Reconstruction {
+        let mut rec = Reconstruction::default();
+        let (w, h) = (
+            u64::from(self.options.width),
+            u64::from(self.options.height),
+        );
+        for (id, focal) in [
+            (1u32, self.options.aerial_focal),
+            (2, self.options.ground_focal),
+        ] {
+            rec.cameras.insert(
+                id,
+                Camera {
+                    camera_id: id,
+                    model: CameraModel::Pinhole,
+                    width: w,
+                    height: h,
+                    params: vec![focal, focal, 0.5 * w as f64, 0.5 * h as f64],
+                },
+            );
+        }
+        for (i, cam) in self.cameras.iter().enumerate() {
+            let (qvec, tvec) = cam.cam_from_world.to_colmap();
+            let image_id = i as u32 + 1;
+            rec.images.insert(
+                image_id,
+                Image {
+                    image_id,
+                    qvec,
+                    tvec,
+                    camera_id: if cam.aerial { 1 } else { 2 },
+                    name: cam.name.clone(),
+                    points2d: Vec::new(),
+                },
+            );
+        }
+        rec
+    }
+
+    /// The ground truth surface as coloured points on a regular lattice: facades and
+    /// roofs every `surface_spacing` m, the ground (outside the footprints) every
+    /// twice that within `ground_extent` of the centre.
+    pub fn surface_cloud(&self) -> PointCloud {
+        let step = self.options.surface_spacing;
+        let mut points = Vec::new();
+        let mut colors = Vec::new();
+        let mut push = |scene: &RenderScene, surface: HitSurface, p: Vector3<f64>| {
+            let c = scene.albedo(surface, &p, step);
+            points.push([p.x, p.y, p.z]);
+            colors.push([
+                encode_channel(c[0]),
+                encode_channel(c[1]),
+                encode_channel(c[2]),
+            ]);
+        };
+        for (b, building) in self.buildings.iter().enumerate() {
+            let [hx, hy] = building.half_size;
+            let nz = (building.height / step).round() as i64;
+            for (face, (len, half_other)) in [
+                (2.0 * hy, hx),
+                (2.0 * hy, hx),
+                (2.0 * hx, hy),
+                (2.0 * hx, hy),
+            ]
+            .iter()
+            .enumerate()
+            {
+                let nu = (len / step).round() as i64;
+                for iu in 0..=nu {
+                    let s = -0.5 * len + iu as f64 * len / nu as f64;
+                    for iz in 0..=nz {
+                        let z = iz as f64 * building.height / nz as f64;
+                        let local = match face {
+                            0 => Vector3::new(*half_other, s, z),
+                            1 => Vector3::new(-half_other, s, z),
+                            2 => Vector3::new(s, *half_other, z),
+                            _ => Vector3::new(s, -half_other, z),
+                        };
+                        push(
+                            self,
+                            HitSurface::Facade { building: b, face },
+                            building.to_world(&local),
+                        );
+                    }
+                }
+            }
+            let (nx, ny) = (
+                (2.0 * hx / step).round() as i64,
+                (2.0 * hy / step).round() as i64,
+            );
+            for ix in 1..nx {
+                for iy in 1..ny {
+                    let local = Vector3::new(
+                        -hx + ix as f64 * 2.0 * hx / nx as f64,
+                        -hy + iy as f64 * 2.0 * hy / ny as f64,
+                        building.height,
+                    );
+                    push(
+                        self,
+                        HitSurface::Roof { building: b },
+                        building.to_world(&local),
+                    );
+                }
+            }
+        }
+        let g = 2.0 * step;
+        let n = (self.options.ground_extent / g).round() as i64;
+        for ix in -n..=n {
+            for iy in -n..=n {
+                let p = Vector3::new(ix as f64 * g, iy as f64 * g, 0.0);
+                let inside = self.buildings.iter().any(|b| {
+                    let l = b.to_local(&p);
+                    l.x.abs() < b.half_size[0] && l.y.abs() < b.half_size[1]
+                });
+                if !inside {
+                    push(self, HitSurface::Ground, p);
+                }
+            }
+        }
+        PointCloud {
+            points,
+            colors: Some(colors),
+        }
+    }
+}
+
+/// Linear [0, 1] to 8-bit with gamma 2.2.
+fn encode_channel(v: f64) -> u8 {
+    (v.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0).round() as u8
+}
+
+/// Encodes `image` as PNG bytes (deterministic for the same pixels).
+pub fn encode_png(name: &str, image: &image::RgbImage) -> Result<Vec<u8>, RenderError> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    image
+        .write_to(&mut buf, image::ImageFormat::Png)
+        .map_err(|source| RenderError::Encode {
+            name: name.to_string(),
+            source,
+        })?;
+    Ok(buf.into_inner())
+}
+
+/// Writes the scene into the folder `dir` (which must exist):
+/// `images/aerial/*.png`, `images/ground/*.png`, `gt/` (the ground truth, COLMAP text
+/// model) and `gt_surface.ply`. `progress` is called before each image with its index
+/// and name.
+pub fn write_scene_files(
+    scene: &RenderScene,
+    dir: &std::path::Path,
+    mut progress: impl FnMut(usize, &str),
+) -> Result<(), RenderError> {
+    for (i, cam) in scene.cameras.iter().enumerate() {
+        progress(i, &cam.name);
+        let path = dir.join("images").join(&cam.name);
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).map_err(|source| RenderError::Io {
+                path: parent.to_path_buf(),
+                action: "creating the folder",
+                source,
+            })?;
+        }
+        let bytes = encode_png(&cam.name, &scene.render(i))?;
+        std::fs::write(&path, bytes).map_err(|source| RenderError::Io {
+            path: path.clone(),
+            action: "writing the image",
+            source,
+        })?;
+    }
+    write_model(
+        &scene.ground_truth(),
+        &dir.join("gt"),
+        ModelFormat::Text,
+        false,
+    )?;
+    write_ply(
+        &dir.join("gt_surface.ply"),
+        &scene.surface_cloud(),
+        PlyPrecision::F32,
+        false,
+    )?;
+    Ok(())
+}
