@@ -179,7 +179,7 @@ struct MapperRun {
 fn synth_and_map(colmap: &Path, synth_args: &[&str]) -> MapperRun {
     let dir = tempfile::tempdir().expect("temp dir");
     let scene = dir.path().join("scene");
-    let mut args = vec!["synth", "--output_path", s(&scene)];
+    let mut args = vec!["synth", "--database_only", "--output_path", s(&scene)];
     args.extend_from_slice(synth_args);
     tiepoint(&args);
     let sparse = dir.path().join("sparse");
@@ -341,8 +341,22 @@ fn synth_output_is_deterministic_and_never_overwritten_silently() {
     let dir = tempfile::tempdir().expect("temp dir");
     let a = dir.path().join("a");
     let b = dir.path().join("b");
-    tiepoint(&["synth", "--output_path", s(&a), "--seed", "4"]);
-    tiepoint(&["synth", "--output_path", s(&b), "--seed", "4"]);
+    tiepoint(&[
+        "synth",
+        "--database_only",
+        "--output_path",
+        s(&a),
+        "--seed",
+        "4",
+    ]);
+    tiepoint(&[
+        "synth",
+        "--database_only",
+        "--output_path",
+        s(&b),
+        "--seed",
+        "4",
+    ]);
     for f in ["cameras.txt", "images.txt", "points3D.txt"] {
         assert_eq!(
             read(&a.join("gt").join(f)),
@@ -353,7 +367,14 @@ fn synth_output_is_deterministic_and_never_overwritten_silently() {
     let images_before = read(&a.join("gt/images.txt"));
     let db_before = read(&a.join("database.db"));
 
-    let (code, stderr) = tiepoint_status(&["synth", "--output_path", s(&a), "--seed", "5"]);
+    let (code, stderr) = tiepoint_status(&[
+        "synth",
+        "--database_only",
+        "--output_path",
+        s(&a),
+        "--seed",
+        "5",
+    ]);
     assert_eq!(code, 2, "{stderr}");
     assert!(stderr.contains("--overwrite"), "{stderr}");
     assert_eq!(read(&a.join("gt/images.txt")), images_before);
@@ -361,6 +382,7 @@ fn synth_output_is_deterministic_and_never_overwritten_silently() {
 
     tiepoint(&[
         "synth",
+        "--database_only",
         "--output_path",
         s(&a),
         "--seed",
@@ -377,6 +399,7 @@ fn synth_output_is_deterministic_and_never_overwritten_silently() {
     std::fs::write(b.join("notes.txt"), "mine").expect("write");
     let (code, stderr) = tiepoint_status(&[
         "synth",
+        "--database_only",
         "--output_path",
         s(&b),
         "--seed",

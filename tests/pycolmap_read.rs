@@ -262,6 +262,7 @@ fn pycolmap_reads_the_model_and_database_tiepoint_wrote() {
     let out = |p: &Path| p.to_str().expect("UTF-8").to_string();
     tiepoint(&[
         "synth",
+        "--database_only",
         "--output_path",
         &out(&scene_dir),
         "--seed",
