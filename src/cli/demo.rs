@@ -313,9 +313,14 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
             eprintln!("      match picture failed: {e:#}");
             None
         });
-    if let Err(e) = draw_top_view(&ws.join("cameras_top.png"), &scene, &[&sift, &tp_refined]) {
-        eprintln!("      camera picture failed: {e:#}");
-    }
+    let magnification =
+        match draw_top_view(&ws.join("cameras_top.png"), &scene, &[&sift, &tp_refined]) {
+            Ok(m) => m,
+            Err(e) => {
+                eprintln!("      camera picture failed: {e:#}");
+                f64::NAN
+            }
+        };
 
     // 5. Table and report.
     eprintln!("[5/5] report: {}", ws.join("report.md").display());
@@ -328,6 +333,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         &scene,
         &table,
         pair.as_ref(),
+        magnification,
         render_s,
         total_s,
         &runs,
@@ -726,8 +732,8 @@ fn draw_matches(
 /// cameras_top.png: one panel per run (left SIFT, right tiepoint refined), north up:
 /// building footprints grey, GT aerial centres blue circles, GT ground centres green
 /// circles, each registered camera's aligned estimate a red cross with its error
-/// vector magnified 100x in orange.
-fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow::Result<()> {
+/// vector in orange, magnified so that the largest is 60 px (the factor is returned).
+fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow::Result<f64> {
     let panel = 600u32;
     let gap = 8u32;
     let mut canvas = Canvas::new(
@@ -745,6 +751,16 @@ fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow
         .fold(10.0, f64::max)
         * 1.1;
     let s = f64::from(panel) / (2.0 * extent);
+    // One magnification for all panels: the largest error vector is 60 px long.
+    let mut max_err: f64 = 1e-9;
+    for run in runs {
+        if let Some(e) = &run.evaluated {
+            for im in &e.report.images {
+                max_err = max_err.max(im.position_error);
+            }
+        }
+    }
+    let magnification = (60.0 / (max_err * s)).min(1000.0);
     for (k, run) in runs.iter().enumerate() {
         let x0 = f64::from(k as u32 * (panel + gap));
         let to_px = |v: &Vector3<f64>| [x0 + (v.x + extent) * s, (extent - v.y) * s];
@@ -798,13 +814,13 @@ fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow
             let center = Rigid3::from_colmap(image.qvec, image.tvec).camera_center_in_world();
             let est = e.gt_from_model.transform_point(&center);
             let gt_c = cam.center_in_world();
-            let magnified = gt_c + (est - gt_c) * 100.0;
+            let magnified = gt_c + (est - gt_c) * magnification;
             canvas.thick_line(to_px(&gt_c), to_px(&magnified), 2, [255, 140, 0]);
             canvas.cross(to_px(&est), 4.0, [220, 20, 20]);
         }
     }
     canvas.save_png(out)?;
-    Ok(())
+    Ok(magnification)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -813,6 +829,7 @@ fn report_markdown(
     scene: &RenderScene,
     table: &str,
     pair: Option<&DrawnPair>,
+    magnification: f64,
     render_s: f64,
     total_s: f64,
     runs: &[&MethodRun],
@@ -876,12 +893,13 @@ fn report_markdown(
         )),
         None => md.push_str("`matches.png`: not drawn (no aerial-ground pair in the tiepoint database).\n\n"),
     }
-    md.push_str(
-        "![cameras](cameras_top.png)\n\n`cameras_top.png`: top view, north up. Left: COLMAP SIFT; right: \
-         tiepoint (refined). Grey: building footprints. Blue circles: ground truth aerial camera \
-         centres; green circles: ground truth street-level centres; red crosses: estimated centres \
-         after the similarity alignment; orange: the position error vector magnified 100x. A circle \
-         without a cross is an image the method did not register.\n",
-    );
+    md.push_str(&format!(
+        "![cameras](cameras_top.png)\n\n`cameras_top.png`: top view, north up. Left: COLMAP SIFT; \
+         right: tiepoint (refined). Grey: building footprints. Blue circles: ground truth aerial \
+         camera centres; green circles: ground truth street-level centres; red crosses: estimated \
+         centres after the similarity alignment; orange: the position error vector magnified \
+         {magnification:.0}x (both panels). A circle without a cross is an image the method did \
+         not register.\n",
+    ));
     md
 }

@@ -15,8 +15,10 @@
 //!   `aerial_tilt_deg` from nadir, headings all round the circle and a random roll
 //!   about the optical axis of up to `aerial_max_roll_deg` (a drone's yaw and mount),
 //!   so aerial images are rotated in-plane relative to the upright ground images.
-//!   Ground cameras: on the ring road at eye height, looking towards the centre
-//!   with jittered heading and a slight upward pitch. With the defaults the ground
+//!   Ground cameras: a walk along `ground_arc_deg` of the ring road at eye height
+//!   (consecutive views about 8 m apart, overlapping), looking towards the centre
+//!   with jittered heading and a slight upward pitch; the far side of the block is
+//!   seen from the air only. With the defaults the ground
 //!   sampling distance on the facades is about 1.5–3.5 cm for ground images (8–20 m
 //!   away) and about 6–7 cm for aerial ones (about 52 m away): 2–4x apart.
 //! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
@@ -84,6 +86,9 @@ pub struct RenderOptions {
     pub aerial_focal: f64,
     /// Number of ground images.
     pub num_ground: usize,
+    /// Arc of the ring road the ground images are taken along (degrees): a walk with
+    /// overlapping consecutive views, as street-level sequences are taken.
+    pub ground_arc_deg: f64,
     /// Radius of the circle (ring road) the ground cameras stand on (m).
     pub ground_ring_radius: f64,
     /// Height of the ground cameras (m).
@@ -109,6 +114,7 @@ impl Default for RenderOptions {
             aerial_max_roll_deg: 60.0,
             aerial_focal: 800.0,
             num_ground: 14,
+            ground_arc_deg: 210.0,
             ground_ring_radius: 31.0,
             ground_camera_height: 1.7,
             ground_focal: 620.0,
@@ -144,6 +150,9 @@ impl RenderOptions {
                 "aerial_altitude",
                 "must be well above the buildings (> 30 m)",
             );
+        }
+        if !(self.ground_arc_deg > 0.0 && self.ground_arc_deg <= 360.0) {
+            return bad("ground_arc_deg", "must be in (0, 360]");
         }
         if !(self.ground_ring_radius >= 27.0) {
             return bad(
@@ -438,15 +447,16 @@ impl RenderScene {
             });
         }
         for j in 0..options.num_ground {
-            let azimuth = std::f64::consts::TAU * (j as f64 + 0.5) / options.num_ground as f64
-                + rng.range(-8.0, 8.0).to_radians();
+            // A walk along the ring road: evenly spaced over `ground_arc_deg`.
+            let step = options.ground_arc_deg.to_radians() / options.num_ground as f64;
+            let azimuth = step * (j as f64 + 0.5) + rng.range(-0.2, 0.2) * step;
             let radius = options.ground_ring_radius + rng.range(-1.5, 1.5);
             let center = Vector3::new(
                 radius * azimuth.cos(),
                 radius * azimuth.sin(),
                 options.ground_camera_height,
             );
-            let heading = azimuth + std::f64::consts::PI + rng.range(-15.0, 15.0).to_radians();
+            let heading = azimuth + std::f64::consts::PI + rng.range(-10.0, 10.0).to_radians();
             let pitch = rng.range(7.0, 13.0).to_radians();
             let forward = Vector3::new(
                 heading.cos() * pitch.cos(),
