@@ -163,7 +163,7 @@ fn building_silhouette_lands_where_the_gt_model_projects_it() {
     let gt = parse_gt_text(&dir.path().join("gt"));
     // Top edges of the facades facing each ground camera, projected through the GT.
     let (w, h) = (f64::from(options.width), f64::from(options.height));
-    let mut best: Option<(f64, usize, Vec<([f64; 2], [f64; 2])>)> = None;
+    let mut candidates: Vec<(f64, usize, Vec<([f64; 2], [f64; 2])>)> = Vec::new();
     for (i, (name, ..)) in gt.images.iter().enumerate() {
         if !name.starts_with("ground/") {
             continue;
@@ -197,87 +197,93 @@ fn building_silhouette_lands_where_the_gt_model_projects_it() {
                 }
             }
         }
-        if best.as_ref().is_none_or(|(l, _, _)| length > *l) {
-            best = Some((length, i, segments));
-        }
+        candidates.push((length, i, segments));
     }
-    let (length, image_index, segments) = best.expect("a ground image");
-    assert!(
-        length > 100.0,
-        "no facade top edge of useful length in view ({length} px)"
-    );
-    let name = &gt.images[image_index].0;
-    let cam_index = scene
-        .cameras
-        .iter()
-        .position(|c| &c.name == name)
-        .expect("camera");
-    let img = scene.render(cam_index);
+    candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
+    // The ground images with the longest facade top edges in view, until one shows
+    // enough of them against the sky (others hide them behind nearer buildings).
+    let mut checked = 0;
+    for (length, image_index, segments) in candidates.into_iter().take(6) {
+        if length < 100.0 {
+            break;
+        }
+        let name = &gt.images[image_index].0;
+        let cam_index = scene
+            .cameras
+            .iter()
+            .position(|c| &c.name == name)
+            .expect("camera");
+        let img = scene.render(cam_index);
 
-    let mut offsets = Vec::new();
-    for (a, b) in &segments {
-        let d = [b[0] - a[0], b[1] - a[1]];
-        let len = (d[0] * d[0] + d[1] * d[1]).sqrt();
-        // Unit normal pointing up in the image (towards the sky).
-        let mut n = [-d[1] / len, d[0] / len];
-        if n[1] > 0.0 {
-            n = [-n[0], -n[1]];
-        }
-        let steps = (len * 0.6) as usize;
-        for k in 0..steps {
-            let s = 0.2 + 0.6 * k as f64 / steps as f64;
-            let m = [a[0] + s * d[0], a[1] + s * d[1]];
-            // Only where sky is above and the wall below (no building behind).
-            let at = |o: f64| [m[0] + o * n[0], m[1] + o * n[1]];
-            let above = at(4.0);
-            let below = at(-4.0);
-            if !is_sky(&img, above[0], above[1]) || is_sky(&img, below[0], below[1]) {
-                continue;
+        let mut offsets = Vec::new();
+        for (a, b) in &segments {
+            let d = [b[0] - a[0], b[1] - a[1]];
+            let len = (d[0] * d[0] + d[1] * d[1]).sqrt();
+            // Unit normal pointing up in the image (towards the sky).
+            let mut n = [-d[1] / len, d[0] / len];
+            if n[1] > 0.0 {
+                n = [-n[0], -n[1]];
             }
-            let (Some(l_sky), Some(l_wall)) = (
-                luminance(&img, above[0], above[1]),
-                luminance(&img, below[0], below[1]),
-            ) else {
-                continue;
-            };
-            if (l_sky - l_wall).abs() < 15.0 {
-                continue;
-            }
-            let half = 0.5 * (l_sky + l_wall);
-            // Walk from the wall side towards the sky and find the 50% crossing.
-            let mut prev = (-3.0, luminance(&img, at(-3.0)[0], at(-3.0)[1]));
-            let mut found = None;
-            let mut o = -3.0;
-            while o < 3.0 {
-                o += 0.05;
-                let p = at(o);
-                let l = luminance(&img, p[0], p[1]);
-                if let (Some(l0), Some(l1)) = (prev.1, l) {
-                    if (l0 - half) * (l1 - half) <= 0.0 && l0 != l1 {
-                        found = Some(prev.0 + (o - prev.0) * (half - l0) / (l1 - l0));
-                        break;
-                    }
+            let steps = (len * 0.6) as usize;
+            for k in 0..steps {
+                let s = 0.2 + 0.6 * k as f64 / steps as f64;
+                let m = [a[0] + s * d[0], a[1] + s * d[1]];
+                // Only where sky is above and the wall below (no building behind).
+                let at = |o: f64| [m[0] + o * n[0], m[1] + o * n[1]];
+                let above = at(4.0);
+                let below = at(-4.0);
+                if !is_sky(&img, above[0], above[1]) || is_sky(&img, below[0], below[1]) {
+                    continue;
                 }
-                prev = (o, l);
-            }
-            if let Some(f) = found {
-                offsets.push(f);
+                let (Some(l_sky), Some(l_wall)) = (
+                    luminance(&img, above[0], above[1]),
+                    luminance(&img, below[0], below[1]),
+                ) else {
+                    continue;
+                };
+                if (l_sky - l_wall).abs() < 15.0 {
+                    continue;
+                }
+                let half = 0.5 * (l_sky + l_wall);
+                // Walk from the wall side towards the sky and find the 50% crossing.
+                let mut prev = (-3.0, luminance(&img, at(-3.0)[0], at(-3.0)[1]));
+                let mut found = None;
+                let mut o = -3.0;
+                while o < 3.0 {
+                    o += 0.05;
+                    let p = at(o);
+                    let l = luminance(&img, p[0], p[1]);
+                    if let (Some(l0), Some(l1)) = (prev.1, l) {
+                        if (l0 - half) * (l1 - half) <= 0.0 && l0 != l1 {
+                            found = Some(prev.0 + (o - prev.0) * (half - l0) / (l1 - l0));
+                            break;
+                        }
+                    }
+                    prev = (o, l);
+                }
+                if let Some(f) = found {
+                    offsets.push(f);
+                }
             }
         }
-    }
-    assert!(
-        offsets.len() >= 30,
-        "only {} usable edge samples in {name}",
-        offsets.len()
-    );
-    let mean = offsets.iter().sum::<f64>() / offsets.len() as f64;
-    let mut sorted = offsets.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    assert!(
+        if offsets.len() < 30 {
+            continue;
+        }
+        let mean = offsets.iter().sum::<f64>() / offsets.len() as f64;
+        let mut sorted = offsets.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        assert!(
         mean.abs() < 0.2 && median.abs() < 0.2,
         "{name}: rendered silhouette is {mean:.3} px (median {median:.3}) from the GT projection over {} samples",
         offsets.len()
+    );
+        checked += 1;
+        break;
+    }
+    assert_eq!(
+        checked, 1,
+        "no ground image shows a facade top edge against the sky"
     );
 }
 
