@@ -898,7 +898,7 @@ fn report_markdown(
          right: tiepoint (refined). Grey: building footprints. Blue circles: ground truth aerial \
          camera centres; green circles: ground truth street-level centres; red crosses: estimated \
          centres after the similarity alignment; orange: the position error vector magnified \
-         {magnification:.0}x (both panels). A circle without a cross is an image the method did \
+         {magnification:.2}x (both panels). A circle without a cross is an image the method did \
          not register.\n",
     ));
     md
