@@ -744,7 +744,9 @@ pub fn match_pair(
                 let fbs = extractor.features_many(b, size, &ks)?;
                 let mut scores = Vec::with_capacity(fbs.len());
                 for fb in &fbs {
-                    scores.push(coarse(extractor.compute(), &fa_small, fb, &options.coarse, names)?.len());
+                    scores.push(
+                        coarse(extractor.compute(), &fa_small, fb, &options.coarse, names)?.len(),
+                    );
                 }
                 let best = best_orientation(&scores);
                 if best == 0 {
