@@ -69,7 +69,10 @@ fn refine_cmd(db: &Path, images: &Path, input: &Path, output: &Path) -> Command 
         .arg("--input_path")
         .arg(input)
         .arg("--output_path")
-        .arg(output);
+        .arg(output)
+        // The image files are placeholders: these cases are about the model, the
+        // database and interruption, not about patch track refinement.
+        .args(["--track_refinement", "none"]);
     cmd
 }
 
