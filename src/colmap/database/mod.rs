@@ -121,7 +121,14 @@ impl Database {
     }
 
     pub fn create_with(path: impl AsRef<Path>, options: &OpenOptions) -> Result<Self> {
-        let path = path.as_ref();
+        Self::create_claimed(path.as_ref(), options, true)
+    }
+
+    /// Claims `path` and initialises it. With `remove_on_error` a failed
+    /// initialisation removes the file again; `open_or_create` passes false, since
+    /// concurrent openers may already hold the claimed file open (removing it under
+    /// them would leave them writing to an unlinked file).
+    fn create_claimed(path: &Path, options: &OpenOptions, remove_on_error: bool) -> Result<Self> {
         // Claim the path atomically: never touch a file someone else made.
         match std::fs::OpenOptions::new()
             .write(true)
@@ -158,7 +165,7 @@ impl Database {
             }
             Self::from_connection(conn, path, options)
         })();
-        if result.is_err() {
+        if result.is_err() && remove_on_error {
             // Only the file this call created (and its WAL side files) is removed.
             for suffix in ["", "-wal", "-shm"] {
                 let mut p = path.as_os_str().to_owned();
@@ -207,8 +214,32 @@ impl Database {
 
     pub fn open_or_create_with(path: impl AsRef<Path>, options: &OpenOptions) -> Result<Self> {
         let path = path.as_ref();
+        // Several openers racing on a brand-new file can see it half made (claimed but
+        // not yet in WAL mode, or the WAL switch in progress): SQLite then reports a
+        // lock or an I/O error at once instead of waiting. Such errors during the
+        // first moments of a new file are retried within the busy timeout.
+        let started = std::time::Instant::now();
+        let was_new = !path.exists();
+        loop {
+            match Self::open_or_create_once(path, options) {
+                Err(e)
+                    if was_new
+                        && started.elapsed() < options.busy_timeout
+                        && matches!(
+                            e,
+                            DatabaseError::Locked { .. } | DatabaseError::Sqlite { .. }
+                        ) =>
+                {
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                other => return other,
+            }
+        }
+    }
+
+    fn open_or_create_once(path: &Path, options: &OpenOptions) -> Result<Self> {
         if !path.exists() {
-            match Self::create_with(path, options) {
+            match Self::create_claimed(path, options, false) {
                 // Another process created it between the check and the claim.
                 Err(DatabaseError::AlreadyExists { .. }) => {}
                 other => return other,
