@@ -6,11 +6,9 @@ mod ba_support;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use ba_support::{add_outliers, perturb};
-use tiepoint::colmap::database::Database;
-use tiepoint::colmap::model::{read_model, write_model, ModelFormat};
+use ba_support::{add_outliers, refine_command, refine_inputs};
+use tiepoint::colmap::model::read_model;
 use tiepoint::refine::filter::observation_error;
-use tiepoint::synthetic::database::{write_scene_database, SceneDatabaseOptions};
 use tiepoint::synthetic::{Scene, SceneOptions};
 
 /// A scene whose keypoints carry 0.3 px noise and 3 % gross outliers (20–60 px), as
@@ -29,37 +27,12 @@ fn small_scene(seed: u64, num_ground_images: usize) -> Scene {
     scene
 }
 
-/// Writes `db_scene`'s database, an image folder with a file per image, and
-/// `model_scene`'s ground truth with perturbed poses and points as the input model.
 fn inputs(dir: &Path, db_scene: &Scene, model_scene: &Scene) -> (PathBuf, PathBuf, PathBuf) {
-    let db_path = dir.join("database.db");
-    let mut db = Database::create(&db_path).unwrap();
-    write_scene_database(db_scene, &mut db, &SceneDatabaseOptions::default()).unwrap();
-    drop(db);
-    let images = dir.join("images");
-    std::fs::create_dir_all(&images).unwrap();
-    for image in db_scene.reconstruction.images.values() {
-        std::fs::write(images.join(&image.name), b"").unwrap();
-    }
-    let mut model = model_scene.reconstruction.clone();
-    perturb(&mut model, 3, 0.2, 0.1, 0.05);
-    let sparse = dir.join("sparse");
-    write_model(&model, &sparse, ModelFormat::Binary, false).unwrap();
-    (db_path, images, sparse)
+    refine_inputs(dir, db_scene, model_scene)
 }
 
 fn refine_cmd(db: &Path, images: &Path, input: &Path, output: &Path) -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_tiepoint"));
-    cmd.arg("refine")
-        .arg("--database_path")
-        .arg(db)
-        .arg("--image_path")
-        .arg(images)
-        .arg("--input_path")
-        .arg(input)
-        .arg("--output_path")
-        .arg(output);
-    cmd
+    refine_command(db, images, input, output)
 }
 
 fn folder_bytes(dir: &Path) -> Vec<(String, Vec<u8>)> {

@@ -19,12 +19,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use ba_support::{add_outliers, perturb};
-use tiepoint::colmap::database::Database;
-use tiepoint::colmap::model::{read_model, write_model, ModelFormat};
+use ba_support::{add_outliers, refine_command, refine_inputs};
+use tiepoint::colmap::model::read_model;
 use tiepoint::colmap::Reconstruction;
 use tiepoint::geometry::Rigid3;
-use tiepoint::synthetic::database::{write_scene_database, SceneDatabaseOptions};
 use tiepoint::synthetic::{Scene, SceneOptions};
 
 fn scene(seed: u64, num_ground_images: usize, points: usize) -> Scene {
@@ -43,36 +41,14 @@ fn scene(seed: u64, num_ground_images: usize, points: usize) -> Scene {
 
 /// Database, image folder (empty files) and perturbed input model of `scene`.
 fn inputs(dir: &Path, scene: &Scene) -> (PathBuf, PathBuf, PathBuf) {
-    let db_path = dir.join("database.db");
-    let mut db = Database::create(&db_path).unwrap();
-    write_scene_database(scene, &mut db, &SceneDatabaseOptions::default()).unwrap();
-    drop(db);
-    let images = dir.join("images");
-    std::fs::create_dir_all(&images).unwrap();
-    for image in scene.reconstruction.images.values() {
-        std::fs::write(images.join(&image.name), b"").unwrap();
-    }
-    let mut model = scene.reconstruction.clone();
-    perturb(&mut model, 3, 0.2, 0.1, 0.05);
-    let sparse = dir.join("sparse");
-    write_model(&model, &sparse, ModelFormat::Binary, false).unwrap();
-    (db_path, images, sparse)
+    refine_inputs(dir, scene, scene)
 }
 
 fn refine_cmd(db: &Path, images: &Path, input: &Path, output: &Path) -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_tiepoint"));
-    cmd.arg("refine")
-        .arg("--database_path")
-        .arg(db)
-        .arg("--image_path")
-        .arg(images)
-        .arg("--input_path")
-        .arg(input)
-        .arg("--output_path")
-        .arg(output)
-        // The image files are placeholders: these cases are about the model, the
-        // database and interruption, not about patch track refinement.
-        .args(["--track_refinement", "none"]);
+    let mut cmd = refine_command(db, images, input, output);
+    // The image files are placeholders: these cases are about the model, the
+    // database and interruption, not about patch track refinement.
+    cmd.args(["--track_refinement", "none"]);
     cmd
 }
 

@@ -1,10 +1,16 @@
 //! Shared helpers of the bundle-adjustment and refinement tests: seeded synthetic
 //! scenes, perturbations, and camera-centre errors after similarity alignment.
 #![allow(dead_code)]
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
 use nalgebra::{UnitQuaternion, Vector3};
+use tiepoint::colmap::database::Database;
+use tiepoint::colmap::model::{write_model, ModelFormat};
 use tiepoint::colmap::Reconstruction;
 use tiepoint::geometry::similarity::umeyama;
 use tiepoint::geometry::Rigid3;
+use tiepoint::synthetic::database::{write_scene_database, SceneDatabaseOptions};
 use tiepoint::synthetic::{Scene, SceneOptions};
 use tiepoint::util::rng::Rng;
 
@@ -107,4 +113,43 @@ pub fn add_outliers(rec: &mut Reconstruction, fraction: f64, seed: u64) -> usize
 /// Number of observations of the model.
 pub fn num_observations(rec: &Reconstruction) -> usize {
     rec.points3d.values().map(|p| p.track.len()).sum()
+}
+
+/// Inputs of a `tiepoint refine` run: `db_scene`'s database, an image folder with an
+/// empty placeholder file per image, and `model_scene`'s ground truth with perturbed
+/// poses and points as the binary input model. Returns (database, images, model).
+pub fn refine_inputs(
+    dir: &Path,
+    db_scene: &Scene,
+    model_scene: &Scene,
+) -> (PathBuf, PathBuf, PathBuf) {
+    let db_path = dir.join("database.db");
+    let mut db = Database::create(&db_path).unwrap();
+    write_scene_database(db_scene, &mut db, &SceneDatabaseOptions::default()).unwrap();
+    drop(db);
+    let images = dir.join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for image in db_scene.reconstruction.images.values() {
+        std::fs::write(images.join(&image.name), b"").unwrap();
+    }
+    let mut model = model_scene.reconstruction.clone();
+    perturb(&mut model, 3, 0.2, 0.1, 0.05);
+    let sparse = dir.join("sparse");
+    write_model(&model, &sparse, ModelFormat::Binary, false).unwrap();
+    (db_path, images, sparse)
+}
+
+/// `tiepoint refine` with its four paths set.
+pub fn refine_command(db: &Path, images: &Path, input: &Path, output: &Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_tiepoint"));
+    cmd.arg("refine")
+        .arg("--database_path")
+        .arg(db)
+        .arg("--image_path")
+        .arg(images)
+        .arg("--input_path")
+        .arg(input)
+        .arg("--output_path")
+        .arg(output);
+    cmd
 }
