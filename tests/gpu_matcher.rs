@@ -19,7 +19,6 @@
 mod support;
 
 use std::collections::BTreeSet;
-use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use tiepoint::gpu::{self, GpuBackbone, GpuContext, GpuFineHead};

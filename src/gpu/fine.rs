@@ -11,7 +11,6 @@ use std::path::Path;
 
 use super::context::GpuContext;
 use super::GpuError;
-use crate::matcher::network::layers::Linear;
 use crate::matcher::network::{StateDict, DESC_DIM};
 
 struct GpuLinear {
@@ -37,22 +36,12 @@ impl GpuFineHead {
     }
 
     pub fn from_state_dict(ctx: &GpuContext, sd: &StateDict) -> Result<GpuFineHead, GpuError> {
-        let dims = [(128, 512), (512, 512), (512, 512), (512, 512), (512, 64)];
-        let mut layers = Vec::with_capacity(dims.len());
-        for (i, (n_in, n_out)) in dims.into_iter().enumerate() {
-            let idx = 3 * i;
-            let w = sd.get(&format!("fine_matcher.{idx}.weight"), &[n_out, n_in])?;
-            let b = sd.get(&format!("fine_matcher.{idx}.bias"), &[n_out])?;
-            let last = i == dims.len() - 1;
-            let mut lin = Linear::from_torch(&w.data, &b.data, n_out, n_in, !last);
-            if !last {
-                let mean = sd.get(&format!("fine_matcher.{}.running_mean", idx + 1), &[n_out])?;
-                let var = sd.get(&format!("fine_matcher.{}.running_var", idx + 1), &[n_out])?;
-                lin.fold_batch_norm(&mean.data, &var.data);
-            }
+        let fine = crate::matcher::network::xfeat::fine_head_layers(sd)?;
+        let mut layers = Vec::with_capacity(fine.len());
+        for lin in fine {
             layers.push(GpuLinear {
-                n_in,
-                n_out,
+                n_in: lin.n_in,
+                n_out: lin.n_out,
                 relu: lin.relu,
                 weight: ctx.upload_f32("fine weight", &lin.weight_t),
                 bias: ctx.upload_f32("fine bias", &lin.bias),

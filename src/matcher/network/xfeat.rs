@@ -161,6 +161,28 @@ pub(crate) const BLOCKS: [(&str, &[(usize, usize, usize, usize, usize)]); 6] = [
     ("block_fusion", &[(64, 64, 3, 1, 1), (64, 64, 3, 1, 1)]),
 ];
 
+/// The fine head's five linear layers (`fine_matcher.{0,3,6,9,12}`) with their
+/// eval-mode batch norms folded in; ReLU on all but the last. The CPU network and the
+/// GPU fine head are both built from these.
+pub(crate) fn fine_head_layers(sd: &StateDict) -> Result<Vec<Linear>, WeightsError> {
+    let dims = [(128, 512), (512, 512), (512, 512), (512, 512), (512, 64)];
+    let mut fine = Vec::with_capacity(dims.len());
+    for (i, (n_in, n_out)) in dims.into_iter().enumerate() {
+        let idx = 3 * i;
+        let w = sd.get(&format!("fine_matcher.{idx}.weight"), &[n_out, n_in])?;
+        let b = sd.get(&format!("fine_matcher.{idx}.bias"), &[n_out])?;
+        let last = i == dims.len() - 1;
+        let mut lin = Linear::from_torch(&w.data, &b.data, n_out, n_in, !last);
+        if !last {
+            let mean = sd.get(&format!("fine_matcher.{}.running_mean", idx + 1), &[n_out])?;
+            let var = sd.get(&format!("fine_matcher.{}.running_var", idx + 1), &[n_out])?;
+            lin.fold_batch_norm(&mean.data, &var.data);
+        }
+        fine.push(lin);
+    }
+    Ok(fine)
+}
+
 pub(crate) fn basic_layer(
     sd: &StateDict,
     prefix: &str,
@@ -237,21 +259,7 @@ impl XFeat {
             basic_layer(sd, "keypoint_head.2", (64, 64, 1, 1, 0))?,
             plain_conv(sd, "keypoint_head.3", 64, 65)?,
         ];
-        let mut fine = Vec::new();
-        let dims = [(128, 512), (512, 512), (512, 512), (512, 512), (512, 64)];
-        for (i, (n_in, n_out)) in dims.into_iter().enumerate() {
-            let idx = 3 * i;
-            let w = sd.get(&format!("fine_matcher.{idx}.weight"), &[n_out, n_in])?;
-            let b = sd.get(&format!("fine_matcher.{idx}.bias"), &[n_out])?;
-            let last = i == dims.len() - 1;
-            let mut lin = Linear::from_torch(&w.data, &b.data, n_out, n_in, !last);
-            if !last {
-                let mean = sd.get(&format!("fine_matcher.{}.running_mean", idx + 1), &[n_out])?;
-                let var = sd.get(&format!("fine_matcher.{}.running_var", idx + 1), &[n_out])?;
-                lin.fold_batch_norm(&mean.data, &var.data);
-            }
-            fine.push(lin);
-        }
+        let fine = fine_head_layers(sd)?;
         Ok(XFeat {
             skip1,
             blocks,
