@@ -38,7 +38,9 @@ use crate::matcher::pipeline::{
     default_scoring_size, match_pair, Extractor, ImageSource, PipelineOptions, RotationMode,
 };
 use crate::matcher::store::{weights_hash, write_atomically, MatchStore};
+use crate::matcher::subpixel::{refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions};
 use crate::matcher::weights_path::resolve_weights;
+use crate::refine::track::GrayImage;
 use crate::tracks::writer::write_raw_matches;
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
 use crate::tracks::{TrackStats, TrackStrategy, VerifyOptions};
@@ -54,6 +56,14 @@ pub enum VerifyMode {
     Own,
     /// Raw matches, then `colmap matches_importer` verifies them.
     Colmap,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SubpixelArg {
+    /// Move each match's non-anchored point by patch matching on the original images.
+    Patch,
+    /// Keep the fine head's points.
+    None,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -130,6 +140,9 @@ pub struct MatchArgs {
         default_value_t = crate::matcher::pipeline::DEFAULT_IDENTITY_ACCEPT_FRACTION
     )]
     pub rotation_accept_fraction: f64,
+    /// Full-resolution sub-pixel stage (`matcher::subpixel`): patch, or none.
+    #[arg(long = "subpixel", value_enum, default_value = "patch")]
+    pub subpixel: SubpixelArg,
     /// XFeat weights (else $TIEPOINT_WEIGHTS, else $TIEPOINT_CACHE/xfeat.pt).
     #[arg(long = "weights")]
     pub weights: Option<PathBuf>,
@@ -192,8 +205,8 @@ pub fn find_images(root: &Path) -> anyhow::Result<Vec<String>> {
 }
 
 /// The settings a stored pair depends on.
-fn pair_settings(options: &PipelineOptions) -> String {
-    format!(
+fn pair_settings(options: &PipelineOptions, subpixel: Option<&SubpixelOptions>) -> String {
+    let mut s = format!(
         "size={} scoring={} accept={} rotation={:?} coarse={:?} fine={:?}",
         options.max_image_size,
         options.scoring_image_size,
@@ -201,7 +214,39 @@ fn pair_settings(options: &PipelineOptions) -> String {
         options.rotation,
         options.coarse,
         options.fine
-    )
+    );
+    // Pairs stored before the stage existed keep their names without it.
+    if let Some(sp) = subpixel {
+        s.push_str(&format!(" subpixel={sp:?}"));
+    }
+    s
+}
+
+/// Decoded full-resolution images for the sub-pixel stage, a few at a time.
+struct FullResCache {
+    entries: std::collections::VecDeque<(usize, std::sync::Arc<GrayImage>)>,
+    capacity: usize,
+}
+
+impl FullResCache {
+    fn get(
+        &mut self,
+        extractor: &Extractor<'_>,
+        index: usize,
+    ) -> Result<std::sync::Arc<GrayImage>, crate::matcher::pipeline::PipelineError> {
+        if let Some(pos) = self.entries.iter().position(|(i, _)| *i == index) {
+            let e = self.entries.remove(pos).expect("position is valid");
+            let img = e.1.clone();
+            self.entries.push_back(e);
+            return Ok(img);
+        }
+        let img = std::sync::Arc::new(to_gray8(&extractor.decode(index)?));
+        if self.entries.len() >= self.capacity {
+            self.entries.pop_front();
+        }
+        self.entries.push_back((index, img.clone()));
+        Ok(img)
+    }
 }
 
 struct Registered {
@@ -375,7 +420,16 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         .min(args.max_image_size);
     options.identity_accept_fraction = args.rotation_accept_fraction;
     let store = MatchStore::open(&store_root, hash)?;
-    let settings = pair_settings(&options);
+    let subpixel = match args.subpixel {
+        SubpixelArg::Patch => Some(SubpixelOptions::default()),
+        SubpixelArg::None => None,
+    };
+    let settings = pair_settings(&options, subpixel.as_ref());
+    let mut full_res = FullResCache {
+        entries: std::collections::VecDeque::new(),
+        capacity: 6,
+    };
+    let mut subpixel_totals = (0usize, 0usize, 0.0f64);
     let sources: Vec<ImageSource> = registered
         .iter()
         .map(|r| ImageSource {
@@ -414,7 +468,28 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             }
         }
         progress.set_message(format!("{} / {}", ri.name, rj.name));
-        let result = match match_pair(&extractor, i, j, &options) {
+        let matched = match_pair(&extractor, i, j, &options).and_then(|mut r| {
+            if let Some(sp) = &subpixel {
+                let image_a = full_res.get(&extractor, i)?;
+                let image_b = full_res.get(&extractor, j)?;
+                let stats = refine_pair_subpixel(
+                    PairPoints {
+                        points_a: &mut r.points_a,
+                        points_b: &mut r.points_b,
+                        anchor_a: &r.anchor_a,
+                        ratio_a: r.ratio_a,
+                        ratio_b: r.ratio_b,
+                    },
+                    &image_a,
+                    &image_b,
+                    sp,
+                );
+                Ok((r, Some(stats)))
+            } else {
+                Ok((r, None))
+            }
+        });
+        let (result, subpixel_stats) = match matched {
             Ok(r) => r,
             Err(e) => {
                 // Name the image that failed; skip its other pairs.
@@ -448,7 +523,13 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             "identity_coarse_matches": result.identity_coarse_matches,
             "coarse_matches": result.coarse_matches,
             "matches": pair.len(),
+            "subpixel": subpixel_stats,
         });
+        if let Some(st) = &subpixel_stats {
+            subpixel_totals.0 += st.matches;
+            subpixel_totals.1 += st.moved;
+            subpixel_totals.2 += st.mean_move_px * st.moved as f64;
+        }
         write_atomically(
             &MatchStore::pair_info_path(&path),
             info.to_string().as_bytes(),
@@ -467,6 +548,14 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         counts.cache_loads,
         started.elapsed().as_secs_f64()
     );
+    if subpixel_totals.0 > 0 {
+        eprintln!(
+            "sub-pixel stage: {} of {} matches moved on the original images (mean move {:.2} px)",
+            subpixel_totals.1,
+            subpixel_totals.0,
+            subpixel_totals.2 / subpixel_totals.1.max(1) as f64
+        );
+    }
 
     // Writing.
     let already_written = computed == 0 && {

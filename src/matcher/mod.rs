@@ -21,4 +21,5 @@ pub mod pairs;
 pub mod pipeline;
 pub mod preprocess;
 pub mod store;
+pub mod subpixel;
 pub mod weights_path;

@@ -79,7 +79,7 @@ use std::sync::{Arc, Mutex};
 use thiserror::Error;
 
 use crate::matcher::coarse::{match_coarse, CoarseError, CoarseMatch, CoarseOptions};
-use crate::matcher::fine::{refine_bidirectional, FineError, FineOptions, GridGeometry};
+use crate::matcher::fine::{refine_bidirectional, Anchor, FineError, FineOptions, GridGeometry};
 use crate::matcher::network::xfeat::{NetworkError, XFeat, DESC_DIM};
 use crate::matcher::preprocess::{prepare, GrayImage32, PreprocessError, SIDE_MULTIPLE};
 
@@ -369,6 +369,13 @@ impl ImageFeatures {
             original_width: self.rotation.canvas[0],
             original_height: self.rotation.canvas[1],
         }
+    }
+
+    /// Original pixels per network pixel (mean of the two axes).
+    pub fn ratio(&self) -> f64 {
+        let [bw, bh] = self.rotation.base.map(f64::from);
+        let [ow, oh] = self.original.map(f64::from);
+        0.5 * (ow / bw.max(1.0) + oh / bh.max(1.0))
     }
 
     /// A canvas point (corner coordinates) in original-image COLMAP pixels; `None`
@@ -680,6 +687,11 @@ pub struct PairResult {
     pub identity_coarse_matches: usize,
     /// Coarse mutual matches at full size.
     pub coarse_matches: usize,
+    /// Per match: whether A's point is the one held on its grid corner (else B's).
+    pub anchor_a: Vec<bool>,
+    /// Original pixels per network pixel of A and of B (mean of the two axes).
+    pub ratio_a: f64,
+    pub ratio_b: f64,
 }
 
 /// The orientation with the most matches (the smallest `k` on ties).
@@ -823,6 +835,9 @@ pub fn match_pair(
         identity_accepted,
         identity_coarse_matches,
         coarse_matches: n,
+        anchor_a: Vec::with_capacity(fine.len()),
+        ratio_a: fa.ratio(),
+        ratio_b: fb.ratio(),
     };
     for m in &fine {
         let (Some(pa), Some(pb)) = (fa.to_original(m.point_a), fb.to_original(m.point_b)) else {
@@ -831,6 +846,7 @@ pub fn match_pair(
         result.points_a.push([pa[0] as f32, pa[1] as f32]);
         result.points_b.push([pb[0] as f32, pb[1] as f32]);
         result.confidence.push(m.confidence.clamp(0.0, 1.0));
+        result.anchor_a.push(m.anchor == Anchor::A);
     }
     Ok(result)
 }
