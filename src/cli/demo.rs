@@ -324,7 +324,25 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
 
     // 5. Table and report.
     eprintln!("[5/5] report: {}", ws.join("report.md").display());
-    let table = comparison_table(&runs, &scene);
+    let mut table = comparison_table(&runs, &scene);
+    // How many aerial-ground inlier matches are right, by the ground truth.
+    let mut ag = String::new();
+    for (label, db) in [("COLMAP SIFT", &sift_db), ("tiepoint", &tp_db)] {
+        if let Ok((total, correct)) = aerial_ground_correctness(db, &scene) {
+            ag.push_str(&format!(
+                "{}{label} {total} ({correct} within {GT_MATCH_TOLERANCE_PX:.0} px of the ground truth{})",
+                if ag.is_empty() { "" } else { "; " },
+                if total > 0 {
+                    format!(", {:.0} %", 100.0 * correct as f64 / total as f64)
+                } else {
+                    String::new()
+                }
+            ));
+        }
+    }
+    if !ag.is_empty() {
+        table.push_str(&format!("\nAerial-ground inlier matches: {ag}.\n"));
+    }
     println!("{table}");
     let total_s = start.elapsed().as_secs_f64();
     println!("demo wall time: {total_s:.1} s (rendering {render_s:.1} s)");
@@ -632,6 +650,63 @@ struct DrawnPair {
     ground: String,
     tiepoint_inliers: usize,
     sift_inliers: usize,
+    /// Of the inliers, those within [`GT_MATCH_TOLERANCE_PX`] of the ground truth.
+    tiepoint_correct: usize,
+    sift_correct: usize,
+}
+
+/// A match is correct when the ground truth correspondence of its first point lies
+/// within this many pixels of its second point.
+const GT_MATCH_TOLERANCE_PX: f64 = 4.0;
+
+/// Whether `pa` in camera `a` and `pb` in camera `b` see the same surface point: the
+/// ray through `pa` hits the scene, the hit is visible from `b` (the first surface
+/// along `b`'s ray to it, within 2 %), and projects within `tolerance` px of `pb`.
+fn gt_correct(
+    scene: &RenderScene,
+    a: &crate::synthetic::render::RenderCamera,
+    b: &crate::synthetic::render::RenderCamera,
+    pa: [f32; 2],
+    pb: [f32; 2],
+    tolerance: f64,
+) -> bool {
+    let origin = a.center_in_world();
+    let Some(hit) = scene.cast(&origin, &a.ray_in_world(f64::from(pa[0]), f64::from(pa[1]))) else {
+        return false;
+    };
+    let x = hit.point_in_world;
+    let cb = b.center_in_world();
+    let to_x = x - cb;
+    let dist = to_x.norm();
+    match scene.cast(&cb, &(to_x / dist)) {
+        Some(h) if h.t > 0.98 * dist => {}
+        _ => return false,
+    }
+    let Some(q) = b.project(&x) else {
+        return false;
+    };
+    (q[0] - f64::from(pb[0])).hypot(q[1] - f64::from(pb[1])) <= tolerance
+}
+
+/// Over all aerial-ground pairs of a database: inlier matches and those correct by
+/// [`gt_correct`].
+fn aerial_ground_correctness(
+    db_path: &Path,
+    scene: &RenderScene,
+) -> anyhow::Result<(usize, usize)> {
+    let db = Database::open_read_only(db_path)?;
+    let (mut total, mut correct) = (0usize, 0usize);
+    for a in scene.cameras.iter().filter(|c| c.aerial) {
+        for g in scene.cameras.iter().filter(|c| !c.aerial) {
+            for (pa, pg) in pair_matches(&db, &a.name, &g.name)? {
+                total += 1;
+                if gt_correct(scene, a, g, pa, pg, GT_MATCH_TOLERANCE_PX) {
+                    correct += 1;
+                }
+            }
+        }
+    }
+    Ok((total, correct))
 }
 
 /// Inlier matches of the pair (by image name) as keypoint coordinates.
@@ -649,20 +724,6 @@ fn pair_matches(db: &Database, a: &str, b: &str) -> anyhow::Result<Vec<([f32; 2]
         .iter()
         .filter_map(|m| Some((ka.xy(m[0] as usize)?, kb.xy(m[1] as usize)?)))
         .collect())
-}
-
-fn hue(i: usize) -> Color {
-    let h = (i as f64 * 0.618_034).fract() * 6.0;
-    let x = (1.0 - (h % 2.0 - 1.0).abs()) * 255.0;
-    let x = x as u8;
-    match h as u32 {
-        0 => [255, x, 0],
-        1 => [x, 255, 0],
-        2 => [0, 255, x],
-        3 => [0, x, 255],
-        4 => [x, 0, 255],
-        _ => [255, 0, x],
-    }
 }
 
 /// matches.png: the aerial-ground pair with most tiepoint inliers, aerial image left,
@@ -701,15 +762,39 @@ fn draw_matches(
         .with_context(|| format!("reading {g}"))?
         .to_rgb8();
     let (w, h) = (img_a.width(), img_a.height());
+    let cam_a = scene.cameras.iter().find(|c| c.name == a);
+    let cam_g = scene.cameras.iter().find(|c| c.name == g);
+    let correct = |m: &[([f32; 2], [f32; 2])]| -> Vec<bool> {
+        m.iter()
+            .map(|(pa, pg)| match (cam_a, cam_g) {
+                (Some(ca), Some(cg)) => gt_correct(scene, ca, cg, *pa, *pg, GT_MATCH_TOLERANCE_PX),
+                _ => false,
+            })
+            .collect()
+    };
+    let tp_ok = correct(&tp_matches);
+    let sift_ok = correct(&sift_matches);
     let gap = 8;
     let mut canvas = Canvas::new(2 * w, 2 * h + gap, [255, 255, 255]);
-    for (row, matches) in [&tp_matches, &sift_matches].iter().enumerate() {
+    for (row, (matches, ok, label)) in [
+        (&tp_matches, &tp_ok, "tiepoint"),
+        (&sift_matches, &sift_ok, "COLMAP SIFT"),
+    ]
+    .iter()
+    .enumerate()
+    {
         let y0 = (row as u32 * (h + gap)) as i64;
+        canvas.set_clip(Some([0, y0, 2 * i64::from(w), y0 + i64::from(h)]));
         canvas.blit(&img_a, 0, y0);
         canvas.blit(&img_g, i64::from(w), y0);
         let step = (matches.len() / 200).max(1);
-        for (i, (pa, pg)) in matches.iter().step_by(step).enumerate() {
-            let c = hue(i);
+        for (i, (pa, pg)) in matches
+            .iter()
+            .enumerate()
+            .step_by(step)
+            .map(|(k, m)| (k, m))
+        {
+            let c: Color = if ok[i] { [40, 220, 40] } else { [240, 30, 30] };
             let a_px = [f64::from(pa[0]), f64::from(pa[1]) + y0 as f64];
             let g_px = [
                 f64::from(pg[0]) + f64::from(w),
@@ -719,13 +804,23 @@ fn draw_matches(
             canvas.disc(a_px, 2.0, c);
             canvas.disc(g_px, 2.0, c);
         }
+        let n_ok = ok.iter().filter(|v| **v).count();
+        let text = format!(
+            "{label}: {} inliers, {n_ok} within {GT_MATCH_TOLERANCE_PX:.0} px of GT",
+            matches.len()
+        );
+        canvas.fill_rect(0, y0, 12 + 12 * text.len() as i64, y0 + 24, [255, 255, 255]);
+        canvas.text(6, y0 + 5, &text, 2, [0, 0, 0]);
     }
+    canvas.set_clip(None);
     canvas.save_png(out)?;
     Ok(Some(DrawnPair {
         aerial: a,
         ground: g,
         tiepoint_inliers: tp_matches.len(),
         sift_inliers: sift_matches.len(),
+        tiepoint_correct: tp_ok.iter().filter(|v| **v).count(),
+        sift_correct: sift_ok.iter().filter(|v| **v).count(),
     }))
 }
 
@@ -767,6 +862,13 @@ fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow
         // Panel frame.
         let frame: Color = [120, 120, 120];
         let (l, r) = (x0, x0 + f64::from(panel) - 1.0);
+        // Everything of this panel stays inside it.
+        canvas.set_clip(Some([
+            x0 as i64,
+            0,
+            x0 as i64 + i64::from(panel),
+            i64::from(panel),
+        ]));
         canvas.line([l, 0.0], [r, 0.0], frame);
         canvas.line(
             [l, f64::from(panel) - 1.0],
@@ -819,6 +921,33 @@ fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow
             canvas.cross(to_px(&est), 4.0, [220, 20, 20]);
         }
     }
+    // Labels, drawn last over everything: the method and what the panel holds.
+    for (k, run) in runs.iter().enumerate() {
+        let x0 = i64::from(k as u32 * (panel + gap));
+        canvas.set_clip(Some([x0, 0, x0 + i64::from(panel), i64::from(panel)]));
+        let registered = run.evaluated.as_ref().map_or(0, |e| e.model.images.len());
+        let line2 = format!(
+            "{registered}/{} registered, errors x{magnification:.0}",
+            scene.cameras.len()
+        );
+        let w = 6 * 2 * run.label.len().max(line2.len()) as i64;
+        canvas.fill_rect(x0 + 4, 4, x0 + 12 + w, 42, [255, 255, 255]);
+        canvas.text(x0 + 8, 8, run.label, 2, [0, 0, 0]);
+        canvas.text(x0 + 8, 26, &line2, 2, [60, 60, 60]);
+        let legend: [(&str, Color); 4] = [
+            ("GT aerial", [30, 80, 220]),
+            ("GT ground", [20, 160, 40]),
+            ("estimate", [220, 20, 20]),
+            ("error", [255, 140, 0]),
+        ];
+        let y = i64::from(panel) - 18;
+        let mut x = x0 + 8;
+        for (name, color) in legend {
+            canvas.fill_rect(x, y, x + 10, y + 10, color);
+            x += 14 + canvas.text(x + 14, y + 2, name, 1, [40, 40, 40]) + 10;
+        }
+    }
+    canvas.set_clip(None);
     canvas.save_png(out)?;
     Ok(magnification)
 }
@@ -887,9 +1016,17 @@ fn report_markdown(
     match pair {
         Some(pr) => md.push_str(&format!(
             "![matches](matches.png)\n\n`matches.png`: the aerial-ground pair with most tiepoint inliers, \
-             {} (left) and {} (right). Top: tiepoint's {} inlier matches; bottom: SIFT's {} \
+             {} (left) and {} (right). Top: tiepoint's {} inlier matches ({} correct); bottom: \
+             SIFT's {} ({} correct). Green: within {} px of the ground truth correspondence \
+             (ray cast through the aerial point, visible from the ground camera); red: not \
              (at most 200 lines drawn each).\n\n",
-            pr.aerial, pr.ground, pr.tiepoint_inliers, pr.sift_inliers
+            pr.aerial,
+            pr.ground,
+            pr.tiepoint_inliers,
+            pr.tiepoint_correct,
+            pr.sift_inliers,
+            pr.sift_correct,
+            GT_MATCH_TOLERANCE_PX
         )),
         None => md.push_str("`matches.png`: not drawn (no aerial-ground pair in the tiepoint database).\n\n"),
     }

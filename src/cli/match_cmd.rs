@@ -5,7 +5,8 @@
 //! `matcher::exif` when a JPEG has one, else 1.2·max(w, h); principal point at the
 //! centre, one camera per image unless `--single_camera`); choose the pairs; match each pair not yet in the match store
 //! (`matcher::pipeline`, features cached per image so each image and orientation runs
-//! through the network once); then the track strategy and the one writer of
+//! through the network once), with the full-resolution sub-pixel stage of
+//! `matcher::subpixel` unless `--subpixel none`; then the track strategy and the one writer of
 //! `tracks::writer` verify and write keypoints, matches and two-view geometries in one
 //! transaction.
 //!

@@ -23,11 +23,27 @@
 //! - **Search range from the resize ratio.** The integer search radius is two network
 //!   pixels in original pixels (`ceil(2·ratio)`, clamped to 2..=8) and the largest
 //!   accepted move 2.5 network pixels.
+//! - **Every integer offset is searched.** A lattice of step 2 and then the offsets
+//!   around its best ([`PatchRefineOptions::search_step`]) does a third of the work
+//!   but measured worse on Herz-Jesus-P8 at 1024 px (AUC@5/10/20 0.949 / 0.974 /
+//!   0.987, mean pose error 0.28° instead of 0.22°), so it is not used here.
 //! - A match whose patch is textureless, edge-like, low in correlation, or leaves an
 //!   image keeps its decoded point (counted in [`SubpixelStats`]).
 //!
-//! Measured on Herz-Jesus-P8 (`colmap_scripts/match_bench.sh`): see the numbers in
-//! the `match` command's documentation of `--subpixel`.
+//! Measured on Herz-Jesus-P8, all 28 pairs, `--single_camera --tracks none`
+//! (`colmap_scripts/match_bench.sh`, pair pose AUC of the verified inliers against the
+//! GT cameras; COLMAP SIFT: 0.946 / 0.973 / 0.986 with 1,671 matches per pair):
+//!
+//! | max_image_size | `--subpixel` | AUC@5/10/20 | inliers per pair | moved | match wall time |
+//! |---|---|---|---|---|---|
+//! | 1024 | none | 0.902 / 0.951 / 0.976 | 2,279 | – | 51 s |
+//! | 1024 | patch | 0.959 / 0.980 / 0.990 | 3,876 | 50 %, mean 3.2 px | 92 s |
+//! | 1440 | patch | 0.958 / 0.979 / 0.990 | 8,081 | 53 %, mean 2.2 px | 238 s |
+//!
+//! More matches pass the 1.0-px fundamental-matrix RANSAC because their moved
+//! points are no longer 2–3 original pixels off. The stage's cost is the integer
+//! correlation search (radius `ceil(2·ratio)`): about 1.5 s per pair at 1024 px on
+//! the 2-core machine.
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -194,6 +210,7 @@ pub fn refine_pair_subpixel(
         half_window: options.half_window,
         search_radius_px: ((2.0 * ratio).ceil() as usize).clamp(2, 8),
         max_move_px: 2.5 * ratio.max(1.0),
+        search_step: 1,
         min_correlation: options.min_correlation,
         ..PatchRefineOptions::default()
     };
