@@ -55,6 +55,51 @@ pub enum ReferenceArg {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum IntrinsicsArg {
+    /// focal, plus the principal point for densely observed cameras.
+    Auto,
+    /// Intrinsics constant.
+    Fixed,
+    /// Focal length(s) and distortion.
+    Focal,
+    /// Focal length(s), distortion and principal point.
+    All,
+}
+
+/// `(refine focal and distortion, refine principal point)` for `mode` on `rec`: auto
+/// refines the principal point when every camera has at least `min_per_image`
+/// observations per registered image over at least 3 images.
+pub fn intrinsics_choice(
+    mode: IntrinsicsArg,
+    rec: &Reconstruction,
+    min_per_image: usize,
+) -> (bool, bool) {
+    match mode {
+        IntrinsicsArg::Fixed => (false, false),
+        IntrinsicsArg::Focal => (true, false),
+        IntrinsicsArg::All => (true, true),
+        IntrinsicsArg::Auto => {
+            let mut per_camera: std::collections::HashMap<u32, (usize, usize)> =
+                std::collections::HashMap::new();
+            for image in rec.images.values() {
+                let e = per_camera.entry(image.camera_id).or_default();
+                e.0 += 1;
+                e.1 += image
+                    .points2d
+                    .iter()
+                    .filter(|p| p.point3d_id.is_some())
+                    .count();
+            }
+            let dense = !per_camera.is_empty()
+                && per_camera
+                    .values()
+                    .all(|&(images, obs)| images >= 3 && obs >= min_per_image * images);
+            (true, dense)
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum LossArg {
     /// Plain least squares.
     Trivial,
@@ -96,10 +141,24 @@ pub struct RefineArgs {
     /// Reprojection threshold of each round, pixels, comma separated.
     #[arg(long, value_delimiter = ',', default_value = "1.5,1.0")]
     pub thresholds: Vec<f64>,
-    /// Also refine focal length(s) and distortion of every camera.
+    /// Which intrinsics bundle adjustment refines: auto, fixed, focal (focal length(s)
+    /// and distortion, COLMAP bundle_adjuster's default) or all (also the principal
+    /// point). auto: focal, plus the principal point when every camera of the model has
+    /// at least --auto_principal_point_observations observations per image over at
+    /// least 3 images (dense matches constrain it; sparse ones do not).
+    #[arg(long = "intrinsics", value_enum, default_value = "auto")]
+    pub intrinsics: IntrinsicsArg,
+    /// Observations per image from which --intrinsics auto refines the principal point.
+    #[arg(
+        long = "auto_principal_point_observations",
+        visible_alias = "auto-principal-point-observations",
+        default_value_t = 5000
+    )]
+    pub auto_principal_point_observations: usize,
+    /// Same as --intrinsics focal.
     #[arg(long = "refine_intrinsics", visible_alias = "refine-intrinsics")]
     pub refine_intrinsics: bool,
-    /// With --refine_intrinsics, also the principal point.
+    /// Same as --intrinsics all.
     #[arg(
         long = "refine_principal_point",
         visible_alias = "refine-principal-point"
@@ -368,8 +427,26 @@ pub fn run(args: RefineArgs) -> anyhow::Result<Outcome> {
         track_refinement_every_round: args.track_refinement_every_round,
         ..RefineOptions::default()
     };
-    options.ba.refine_intrinsics = args.refine_intrinsics;
-    options.ba.refine_principal_point = args.refine_principal_point;
+    let mode = if args.refine_principal_point {
+        IntrinsicsArg::All
+    } else if args.refine_intrinsics {
+        IntrinsicsArg::Focal
+    } else {
+        args.intrinsics
+    };
+    let (focal, principal_point) =
+        intrinsics_choice(mode, &rec, args.auto_principal_point_observations);
+    options.ba.refine_intrinsics = focal;
+    options.ba.refine_principal_point = principal_point;
+    eprintln!(
+        "refine: intrinsics ({}): {}",
+        format!("{mode:?}").to_lowercase(),
+        match (focal, principal_point) {
+            (false, _) => "constant",
+            (true, false) => "focal length and distortion refined",
+            (true, true) => "focal length, distortion and principal point refined",
+        }
+    );
     options.ba.max_iterations = args.max_iterations;
     options.ba.loss = match args.loss {
         LossArg::Trivial => LossFunction::Trivial,
@@ -439,4 +516,71 @@ fn write_stats(path: &Path, report: &RefineReport, overwrite: bool) -> anyhow::R
         Ok(())
     })?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::colmap::reconstruction::{Image, Point2D};
+
+    fn model(images: u32, observed_per_image: usize, cameras: u32) -> Reconstruction {
+        let mut rec = Reconstruction::default();
+        for i in 0..images {
+            let points2d = (0..observed_per_image + 10)
+                .map(|k| Point2D {
+                    xy: [k as f64, 0.0],
+                    point3d_id: (k < observed_per_image).then_some(k as u64),
+                })
+                .collect();
+            rec.images.insert(
+                i + 1,
+                Image {
+                    image_id: i + 1,
+                    qvec: [1.0, 0.0, 0.0, 0.0],
+                    tvec: [0.0; 3],
+                    camera_id: 1 + i % cameras,
+                    name: format!("{i}.jpg"),
+                    points2d,
+                },
+            );
+        }
+        rec
+    }
+
+    #[test]
+    fn auto_refines_the_principal_point_of_densely_observed_cameras_only() {
+        let dense = model(8, 6000, 1);
+        assert_eq!(
+            intrinsics_choice(IntrinsicsArg::Auto, &dense, 5000),
+            (true, true)
+        );
+        // Unobserved 2D points do not count: 4,999 observed per image is sparse.
+        let sparse = model(8, 4999, 1);
+        assert_eq!(
+            intrinsics_choice(IntrinsicsArg::Auto, &sparse, 5000),
+            (true, false)
+        );
+        // Two images are too few even when dense.
+        assert_eq!(
+            intrinsics_choice(IntrinsicsArg::Auto, &model(2, 9000, 1), 5000),
+            (true, false)
+        );
+        // Every camera must qualify: 8 images over 3 cameras leaves one with 2.
+        assert_eq!(
+            intrinsics_choice(IntrinsicsArg::Auto, &model(8, 9000, 3), 5000),
+            (true, false)
+        );
+        assert_eq!(
+            intrinsics_choice(IntrinsicsArg::Fixed, &dense, 5000),
+            (false, false)
+        );
+        assert_eq!(
+            intrinsics_choice(IntrinsicsArg::Focal, &dense, 5000),
+            (true, false)
+        );
+        assert_eq!(
+            intrinsics_choice(IntrinsicsArg::All, &sparse, 5000),
+            (true, true)
+        );
+    }
 }
