@@ -927,7 +927,7 @@ fn draw_top_view(out: &Path, scene: &RenderScene, runs: &[&MethodRun]) -> anyhow
         canvas.set_clip(Some([x0, 0, x0 + i64::from(panel), i64::from(panel)]));
         let registered = run.evaluated.as_ref().map_or(0, |e| e.model.images.len());
         let line2 = format!(
-            "{registered}/{} registered, errors x{magnification:.0}",
+            "{registered}/{} registered, errors x{magnification:.2}",
             scene.cameras.len()
         );
         let w = 6 * 2 * run.label.len().max(line2.len()) as i64;
