@@ -397,7 +397,7 @@ pub fn refine_observation(
     // Zero-normalised correlation in one pass over the region (the template is zero
     // mean, so the window's mean only enters its variance).
     let template_sum: f64 = template_norm.iter().sum();
-    let score = |ox: i64, oy: i64, _window: &mut Vec<f64>| {
+    let score = |ox: i64, oy: i64| {
         let (mut sw, mut sww, mut swt) = (0.0, 0.0, 0.0);
         for wy in 0..side {
             let start = (wy as i64 + oy + r) as usize * big + (ox + r) as usize;
@@ -428,7 +428,7 @@ pub fn refine_observation(
     };
     for &oy in &lattice {
         for &ox in &lattice {
-            let c = score(ox, oy, &mut window);
+            let c = score(ox, oy);
             if c > best.0 {
                 best = (c, ox, oy);
             }
@@ -441,7 +441,7 @@ pub fn refine_observation(
                 if (ox, oy) == (bx, by) {
                     continue;
                 }
-                let c = score(ox, oy, &mut window);
+                let c = score(ox, oy);
                 if c > best.0 {
                     best = (c, ox, oy);
                 }
