@@ -24,9 +24,8 @@
 //!   pixels in original pixels (`ceil(2·ratio)`, clamped to 2..=8) and the largest
 //!   accepted move 2.5 network pixels.
 //! - **Every integer offset is searched.** A lattice of step 2 and then the offsets
-//!   around its best ([`PatchRefineOptions::search_step`]) does a third of the work
-//!   but measured worse on Herz-Jesus-P8 at 1024 px (AUC@5/10/20 0.949 / 0.974 /
-//!   0.987, mean pose error 0.28° instead of 0.22°), so it is not used here.
+//!   around its best did a third of the work but measured worse on Herz-Jesus-P8 at 1024 px (AUC@5/10/20 0.949 / 0.974 /
+//!   0.987, mean pose error 0.28° instead of 0.22°), so it was dropped.
 //! - A match whose patch is textureless, edge-like, low in correlation, or leaves an
 //!   image keeps its decoded point (counted in [`SubpixelStats`]).
 //!
@@ -210,7 +209,6 @@ pub fn refine_pair_subpixel(
         half_window: options.half_window,
         search_radius_px: ((2.0 * ratio).ceil() as usize).clamp(2, 8),
         max_move_px: 2.5 * ratio.max(1.0),
-        search_step: 1,
         min_correlation: options.min_correlation,
         ..PatchRefineOptions::default()
     };

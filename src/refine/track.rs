@@ -78,10 +78,6 @@ pub struct PatchRefineOptions {
     pub search_radius_px: usize,
     /// Largest accepted move, pixels. Default: 5.0.
     pub max_move_px: f64,
-    /// Step of the integer correlation search: 1 tries every offset; 2 tries every
-    /// second one, then the eight offsets around the best (about a third of the work
-    /// for a smooth correlation surface). Default: 1.
-    pub search_step: usize,
     /// Smallest accepted final zero-normalised correlation. Default: 0.85.
     pub min_correlation: f64,
     /// Smallest template standard deviation, grey levels (0–255). Default: 3.0.
@@ -100,7 +96,6 @@ impl Default for PatchRefineOptions {
             half_window: 7,
             search_radius_px: 5,
             max_move_px: 5.0,
-            search_step: 1,
             min_correlation: 0.85,
             min_texture_std: 3.0,
             min_isotropy: 0.05,
@@ -417,34 +412,11 @@ pub fn refine_observation(
         }
         (swt - mean * template_sum) / (sxx * nf).sqrt()
     };
-    let step = options.search_step.max(1) as i64;
-    // Offsets on the step's lattice, always including the search border.
-    let lattice: Vec<i64> = {
-        let mut v: Vec<i64> = (-r..=r).filter(|o| (o + r) % step == 0).collect();
-        if *v.last().unwrap_or(&-r) != r {
-            v.push(r);
-        }
-        v
-    };
-    for &oy in &lattice {
-        for &ox in &lattice {
+    for oy in -r..=r {
+        for ox in -r..=r {
             let c = score(ox, oy);
             if c > best.0 {
                 best = (c, ox, oy);
-            }
-        }
-    }
-    if step > 1 {
-        let (bx, by) = (best.1, best.2);
-        for oy in (by - step + 1).max(-r)..=(by + step - 1).min(r) {
-            for ox in (bx - step + 1).max(-r)..=(bx + step - 1).min(r) {
-                if (ox, oy) == (bx, by) {
-                    continue;
-                }
-                let c = score(ox, oy);
-                if c > best.0 {
-                    best = (c, ox, oy);
-                }
             }
         }
     }
