@@ -37,6 +37,7 @@ use crate::matcher::network::xfeat::XFeat;
 use crate::matcher::pairs::{make_pairs, PairImage, PairSpec};
 use crate::matcher::pipeline::{
     default_scoring_size, match_pair, Extractor, ImageSource, PipelineOptions, RotationMode,
+    ScaleMode,
 };
 use crate::matcher::store::{weights_hash, write_atomically, MatchStore};
 use crate::matcher::subpixel::{refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions};
@@ -72,6 +73,15 @@ pub enum RotationArg {
     /// Try B at 8 orientations (45° steps) at a coarse size, match at the best.
     Search,
     /// Match the images as they are.
+    None,
+}
+
+/// `--scale`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ScaleArg {
+    /// Also try A and B each at twice the size (aerial against ground), match at the best.
+    Search,
+    /// Match both at --max_image_size.
     None,
 }
 
@@ -126,8 +136,12 @@ pub struct MatchArgs {
     /// In-plane rotation handling.
     #[arg(long = "rotation", value_enum, default_value = "search")]
     pub rotation: RotationArg,
-    /// Longest side of the images the rotation search scores on (default 256, at
-    /// most --max_image_size).
+    /// Relative scale handling: the scale search runs with the rotation search, on the
+    /// same small images, when the unrotated match is not clear.
+    #[arg(long = "scale", value_enum, default_value = "search")]
+    pub scale: ScaleArg,
+    /// Longest side of the images the rotation and scale searches score on (default
+    /// 256, at most --max_image_size).
     #[arg(
         long = "rotation_scoring_size",
         visible_alias = "rotation-scoring-size"
@@ -219,6 +233,10 @@ fn pair_settings(options: &PipelineOptions, subpixel: Option<&SubpixelOptions>) 
     // Pairs stored before the stage existed keep their names without it.
     if let Some(sp) = subpixel {
         s.push_str(&format!(" subpixel={sp:?}"));
+    }
+    // Likewise pairs stored before the scale search (which matched as `None` does).
+    if options.scale == ScaleMode::Search {
+        s.push_str(" scale=search");
     }
     s
 }
@@ -415,6 +433,10 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         RotationArg::Search => RotationMode::Search,
         RotationArg::None => RotationMode::None,
     };
+    options.scale = match args.scale {
+        ScaleArg::Search => ScaleMode::Search,
+        ScaleArg::None => ScaleMode::None,
+    };
     options.scoring_image_size = args
         .rotation_scoring_size
         .unwrap_or_else(|| default_scoring_size(args.max_image_size))
@@ -520,6 +542,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
             "image2": rj.name,
             "rotation_of_image2_deg": f64::from(result.rotation_k) * 45.0,
             "orientation_scores": result.orientation_scores,
+            "upscale_image1": result.upscale_a,
+            "upscale_image2": result.upscale_b,
+            "scale_scores": result.scale_scores,
             "identity_accepted": result.identity_accepted,
             "identity_coarse_matches": result.identity_coarse_matches,
             "coarse_matches": result.coarse_matches,

@@ -48,6 +48,33 @@
 //! 0.951; Sacre Coeur: every pair the true angle, minimum 5,234 verified inliers; all
 //! 70 pairs: minimum 5,312, `colmap_scripts/rotation_bench.sh`).
 //!
+//! # Scale robustness (decided, with the reason)
+//! XFeat is not scale invariant either. An oblique aerial image sees a facade at a
+//! ground resolution 2–4 times coarser than a street-level image, and at equal
+//! network sizes the two rarely match: on the demo scene (`tiepoint demo`, 800 px
+//! images, 140 aerial-ground pairs) 17 pairs came out right (GT epipolar error of
+//! the verified inliers, median below 2 px) with 2,562 inliers. With the aerial
+//! network image magnified twice, 38 pairs with 6,275 inliers.
+//!
+//! So when the unrotated match is not clear (the same test as the rotation search),
+//! after the rotation search, A magnified twice and B magnified twice
+//! ([`SCALE_SEARCH_UPSCALE`], [`crate::matcher::preprocess::prepare_scaled`]) are
+//! matched at full size too, and the candidate with the highest [`geometric_score`]
+//! (coarse matches consistent with one fundamental matrix) is kept. Decided on the
+//! same 140 pairs:
+//! - The mutual-match count cannot choose: a wrong scale gives as many mutual
+//!   matches, scattered.
+//! - Scoring on the small images of the rotation search (256 px) cannot either: the
+//!   geometric scores there were 25–45 for right and wrong candidates alike. At full
+//!   size the magnified aerial image scored highest on 33 of the 38 pairs it makes
+//!   right, and the search ends with 35 right pairs and 6,084 inliers.
+//! - Deciding at half size instead (A at full size against B at half size, a quarter
+//!   of the cells) took 146 s instead of 237 s for the 140 pairs but ended with 27
+//!   right pairs and 4,895 inliers.
+//! - The cost is two more full-size coarse matches, one of four times the cells, on
+//!   the pairs that are not clear (about 1.7 s a pair at 800 px on 2 cores instead of
+//!   0.35 s); `--scale none` turns it off.
+//!
 //! # Geometry of a rotated copy
 //! Coordinates here are *corner* coordinates (the first pixel spans `[0, 1]`, its centre
 //! at 0.5, as COLMAP's). With the base network image of `w × h` and the canvas of
@@ -78,10 +105,13 @@ use std::sync::{Arc, Mutex};
 
 use thiserror::Error;
 
+use nalgebra::Vector2;
+
+use crate::geometry::two_view::{estimate_fundamental_ransac, EpipolarDistance, RansacOptions};
 use crate::matcher::coarse::{match_coarse, CoarseError, CoarseMatch, CoarseOptions};
 use crate::matcher::fine::{refine_bidirectional, Anchor, FineError, FineOptions, GridGeometry};
 use crate::matcher::network::xfeat::{NetworkError, XFeat, DESC_DIM};
-use crate::matcher::preprocess::{prepare, GrayImage32, PreprocessError, SIDE_MULTIPLE};
+use crate::matcher::preprocess::{prepare_scaled, GrayImage32, PreprocessError, SIDE_MULTIPLE};
 
 /// Orientations searched: `k·45°`, k = 0..7.
 pub const ORIENTATIONS: u8 = 8;
@@ -91,6 +121,18 @@ pub const DEFAULT_SCORING_IMAGE_SIZE: u32 = 256;
 
 /// Default of [`PipelineOptions::identity_accept_fraction`].
 pub const DEFAULT_IDENTITY_ACCEPT_FRACTION: f64 = 0.1;
+
+/// Magnification of the image of coarser ground resolution in the scale search.
+pub const SCALE_SEARCH_UPSCALE: u32 = 2;
+
+/// Whether to search the relative scale of the pair (see the module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScaleMode {
+    /// Also score A and B each magnified twice, match at the best.
+    Search,
+    /// Match both at `max_image_size`.
+    None,
+}
 
 /// Whether to search B's in-plane rotation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -113,6 +155,7 @@ pub struct PipelineOptions {
     /// mutual matches (a value above 1 always searches).
     pub identity_accept_fraction: f64,
     pub rotation: RotationMode,
+    pub scale: ScaleMode,
     pub coarse: CoarseOptions,
     pub fine: FineOptions,
 }
@@ -126,6 +169,7 @@ impl PipelineOptions {
             scoring_image_size: default_scoring_size(max_image_size),
             identity_accept_fraction: DEFAULT_IDENTITY_ACCEPT_FRACTION,
             rotation: RotationMode::Search,
+            scale: ScaleMode::Search,
             coarse: CoarseOptions::default(),
             fine: FineOptions::default(),
         }
@@ -403,22 +447,25 @@ pub fn compute_features(
     k: u8,
     name: &str,
 ) -> Result<ImageFeatures, PipelineError> {
-    compute_features_on(net, None, gray, image_size, k, name)
+    compute_features_on(net, None, gray, image_size, 1, k, name)
 }
 
-/// [`compute_features`] with the backbone on `compute` when given.
+/// [`compute_features`] with the backbone on `compute` when given, the network image
+/// magnified `upscale` times ([`crate::matcher::preprocess::prepare_scaled`]).
 pub fn compute_features_on(
     net: &XFeat,
     compute: Option<&dyn MatchCompute>,
     gray: &GrayImage32,
     image_size: u32,
+    upscale: u32,
     k: u8,
     name: &str,
 ) -> Result<ImageFeatures, PipelineError> {
-    let prepared = prepare(gray, image_size, name).map_err(|source| PipelineError::Image {
-        name: name.to_owned(),
-        source,
-    })?;
+    let prepared =
+        prepare_scaled(gray, image_size, upscale, name).map_err(|source| PipelineError::Image {
+            name: name.to_owned(),
+            source,
+        })?;
     let (canvas, rotation) = rotate_image(&prepared.image, k);
     let (h8, w8, desc) = match compute {
         Some(c) => c
@@ -454,6 +501,8 @@ pub struct FeatureKey {
     pub image: usize,
     /// Longest side the image was resized to.
     pub image_size: u32,
+    /// Magnification after that resize (1, or [`SCALE_SEARCH_UPSCALE`]).
+    pub upscale: u32,
     /// Orientation, multiples of 45°.
     pub k: u8,
 }
@@ -461,12 +510,19 @@ pub struct FeatureKey {
 /// Where features persist between runs (the match store implements it).
 pub trait FeatureCache: Sync {
     /// The cached features, or `None` when absent or stale.
-    fn load(&self, image: &ImageSource, image_size: u32, k: u8) -> Option<ImageFeatures>;
+    fn load(
+        &self,
+        image: &ImageSource,
+        image_size: u32,
+        upscale: u32,
+        k: u8,
+    ) -> Option<ImageFeatures>;
     /// Saves features; a failure is reported, matching goes on.
     fn save(
         &self,
         image: &ImageSource,
         image_size: u32,
+        upscale: u32,
         k: u8,
         features: &ImageFeatures,
     ) -> Result<(), String>;
@@ -495,11 +551,13 @@ pub struct ExtractorCounts {
 type MemoryCache = (
     HashMap<FeatureKey, Arc<ImageFeatures>>,
     VecDeque<FeatureKey>,
+    usize,
 );
 
 /// Features on demand: memory, then the persistent cache, then the network.
 ///
-/// Memory holds at most `memory_entries` feature maps (oldest dropped first); the
+/// Memory holds feature maps of at most `memory_bytes` of descriptors in all (1 GiB;
+/// oldest dropped first, the newest always kept); the
 /// persistent cache, when given, holds all of them.
 pub struct Extractor<'a> {
     net: &'a XFeat,
@@ -507,7 +565,7 @@ pub struct Extractor<'a> {
     images: Vec<ImageSource>,
     cache: Option<&'a dyn FeatureCache>,
     memory: Mutex<MemoryCache>,
-    memory_entries: usize,
+    memory_bytes: usize,
     counts: Mutex<ExtractorCounts>,
 }
 
@@ -522,8 +580,8 @@ impl<'a> Extractor<'a> {
             compute: None,
             images,
             cache,
-            memory: Mutex::new((HashMap::new(), VecDeque::new())),
-            memory_entries: 64,
+            memory: Mutex::new((HashMap::new(), VecDeque::new(), 0)),
+            memory_bytes: 1 << 30,
             counts: Mutex::new(ExtractorCounts::default()),
         }
     }
@@ -561,13 +619,18 @@ impl<'a> Extractor<'a> {
 
     fn remember(&self, key: FeatureKey, features: Arc<ImageFeatures>) {
         if let Ok(mut guard) = self.memory.lock() {
-            let (map, order) = &mut *guard;
-            if map.insert(key.clone(), features).is_none() {
-                order.push_back(key);
+            let (map, order, bytes) = &mut *guard;
+            let size = features.desc.len() * std::mem::size_of::<f32>();
+            match map.insert(key.clone(), features) {
+                None => order.push_back(key),
+                Some(old) => *bytes -= old.desc.len() * std::mem::size_of::<f32>(),
             }
-            while order.len() > self.memory_entries {
+            *bytes += size;
+            while *bytes > self.memory_bytes && order.len() > 1 {
                 if let Some(old) = order.pop_front() {
-                    map.remove(&old);
+                    if let Some(f) = map.remove(&old) {
+                        *bytes -= f.desc.len() * std::mem::size_of::<f32>();
+                    }
                 }
             }
         }
@@ -604,15 +667,30 @@ impl<'a> Extractor<'a> {
         image_size: u32,
         k: u8,
     ) -> Result<Arc<ImageFeatures>, PipelineError> {
-        Ok(self.features_many(image, image_size, &[k])?.remove(0))
+        self.features_scaled(image, image_size, 1, k)
     }
 
-    /// The features of `image` at `image_size` for each orientation in `ks`, decoding
-    /// the image at most once.
+    /// The features of `image` at `image_size` magnified `upscale` times, rotated by
+    /// `k·45°`.
+    pub fn features_scaled(
+        &self,
+        image: usize,
+        image_size: u32,
+        upscale: u32,
+        k: u8,
+    ) -> Result<Arc<ImageFeatures>, PipelineError> {
+        Ok(self
+            .features_many(image, image_size, upscale, &[k])?
+            .remove(0))
+    }
+
+    /// The features of `image` at `image_size` (magnified `upscale` times) for each
+    /// orientation in `ks`, decoding the image at most once.
     pub fn features_many(
         &self,
         image: usize,
         image_size: u32,
+        upscale: u32,
         ks: &[u8],
     ) -> Result<Vec<Arc<ImageFeatures>>, PipelineError> {
         let src = self.source(image)?.clone();
@@ -621,11 +699,15 @@ impl<'a> Extractor<'a> {
             let key = FeatureKey {
                 image,
                 image_size,
+                upscale,
                 k,
             };
             let mut found = self.recall(&key);
             if found.is_none() {
-                if let Some(f) = self.cache.and_then(|c| c.load(&src, image_size, k)) {
+                if let Some(f) = self
+                    .cache
+                    .and_then(|c| c.load(&src, image_size, upscale, k))
+                {
                     self.bump(|c| c.cache_loads += 1);
                     let f = Arc::new(f);
                     self.remember(key, f.clone());
@@ -640,11 +722,18 @@ impl<'a> Extractor<'a> {
                 if slot.is_some() {
                     continue;
                 }
-                let f =
-                    compute_features_on(self.net, self.compute, &gray, image_size, k, &src.name)?;
+                let f = compute_features_on(
+                    self.net,
+                    self.compute,
+                    &gray,
+                    image_size,
+                    upscale,
+                    k,
+                    &src.name,
+                )?;
                 self.bump(|c| c.network_runs += 1);
                 if let Some(cache) = self.cache {
-                    if let Err(message) = cache.save(&src, image_size, k, &f) {
+                    if let Err(message) = cache.save(&src, image_size, upscale, k, &f) {
                         return Err(PipelineError::Cache {
                             name: src.name.clone(),
                             message,
@@ -656,6 +745,7 @@ impl<'a> Extractor<'a> {
                     FeatureKey {
                         image,
                         image_size,
+                        upscale,
                         k,
                     },
                     f.clone(),
@@ -681,6 +771,13 @@ pub struct PairResult {
     /// Coarse mutual matches per orientation at the scoring size (empty when no
     /// search ran).
     pub orientation_scores: Vec<usize>,
+    /// Magnification of A's and of B's network image in the match kept (1, or
+    /// [`SCALE_SEARCH_UPSCALE`] for the one of coarser ground resolution).
+    pub upscale_a: u32,
+    pub upscale_b: u32,
+    /// [`geometric_score`]s at full size of the scale candidates: as the rotation
+    /// search left the pair, A magnified, B magnified (empty when no scale search ran).
+    pub scale_scores: Vec<usize>,
     /// Whether the unrotated match was clear enough to skip the search.
     pub identity_accepted: bool,
     /// Coarse mutual matches of the unrotated images at full size.
@@ -728,6 +825,37 @@ fn coarse(
     })
 }
 
+/// Sampson threshold of [`geometric_score`], in canvas pixels: half a cell, the
+/// quantisation of a coarse match.
+pub const GEOMETRIC_SCORE_MAX_ERROR: f64 = 4.0;
+
+/// RANSAC samples of [`geometric_score`].
+const GEOMETRIC_SCORE_ITERATIONS: usize = 2000;
+
+/// The number of coarse matches consistent with one fundamental matrix: cell centres
+/// of A's and B's canvases, seven-point RANSAC at [`GEOMETRIC_SCORE_MAX_ERROR`]
+/// (Sampson), seeded so the score is deterministic. A candidate matched at the wrong
+/// scale or orientation still has many mutual matches, but they scatter; this counts
+/// only those that agree on one two-view geometry.
+pub fn geometric_score(a: &ImageFeatures, b: &ImageFeatures, matches: &[CoarseMatch]) -> usize {
+    let centre = |f: &ImageFeatures, idx: u32| {
+        let (i, w) = (idx as usize, f.w8.max(1));
+        Vector2::new((i % w) as f64 * 8.0 + 4.0, (i / w) as f64 * 8.0 + 4.0)
+    };
+    let xa: Vec<Vector2<f64>> = matches.iter().map(|m| centre(a, m.idx_a)).collect();
+    let xb: Vec<Vector2<f64>> = matches.iter().map(|m| centre(b, m.idx_b)).collect();
+    let options = RansacOptions {
+        max_error: GEOMETRIC_SCORE_MAX_ERROR,
+        confidence: 0.999,
+        max_iterations: GEOMETRIC_SCORE_ITERATIONS,
+        seed: 0x5ca1_e5ea_5c00 ^ matches.len() as u64,
+    };
+    match estimate_fundamental_ransac(&xa, &xb, &options, EpipolarDistance::Sampson) {
+        Ok(Some(e)) => e.num_inliers,
+        _ => 0,
+    }
+}
+
 /// Matches image `a` against image `b` (indices into the extractor's list).
 pub fn match_pair(
     extractor: &Extractor<'_>,
@@ -738,44 +866,58 @@ pub fn match_pair(
     let name_a = extractor.source(a)?.name.clone();
     let name_b = extractor.source(b)?.name.clone();
     let names = (name_a.as_str(), name_b.as_str());
-    let fa = extractor.features(a, options.max_image_size, 0)?;
+    let fa0 = extractor.features(a, options.max_image_size, 0)?;
     let fb0 = extractor.features(b, options.max_image_size, 0)?;
-    let coarse0 = coarse(extractor.compute(), &fa, &fb0, &options.coarse, names)?;
-    let cells = fa.cells().min(fb0.cells());
+    let coarse0 = coarse(extractor.compute(), &fa0, &fb0, &options.coarse, names)?;
+    let cells = fa0.cells().min(fb0.cells());
     let identity_coarse_matches = coarse0.len();
-    let (rotation_k, orientation_scores, identity_accepted, fb, coarse_matches) =
-        match options.rotation {
-            RotationMode::None => (0u8, Vec::new(), false, fb0, coarse0),
-            RotationMode::Search if identity_is_clear(coarse0.len(), cells, options) => {
-                (0u8, Vec::new(), true, fb0, coarse0)
+    let mut rotation_k = 0u8;
+    let (mut upscale_a, mut upscale_b) = (1u32, 1u32);
+    let mut orientation_scores = Vec::new();
+    let mut scale_scores = Vec::new();
+    let identity_accepted = (options.rotation == RotationMode::Search
+        || options.scale == ScaleMode::Search)
+        && identity_is_clear(coarse0.len(), cells, options);
+    let (mut fa, mut fb, mut coarse_matches) = (fa0, fb0, coarse0);
+    if !identity_accepted && options.rotation == RotationMode::Search {
+        let size = options.scoring_image_size;
+        let fa_small = extractor.features(a, size, 0)?;
+        let ks: Vec<u8> = (0..ORIENTATIONS).collect();
+        let fbs = extractor.features_many(b, size, 1, &ks)?;
+        for fbk in &fbs {
+            orientation_scores
+                .push(coarse(extractor.compute(), &fa_small, fbk, &options.coarse, names)?.len());
+        }
+        let best = best_orientation(&orientation_scores);
+        if best != 0 {
+            // The small images chose a rotation; the full-size match decides
+            // between it and the identity, whose match is already at hand.
+            let fbk = extractor.features(b, options.max_image_size, best)?;
+            let coarse_k = coarse(extractor.compute(), &fa, &fbk, &options.coarse, names)?;
+            if coarse_k.len() > coarse_matches.len() {
+                (fb, coarse_matches, rotation_k) = (fbk, coarse_k, best);
             }
-            RotationMode::Search => {
-                let size = options.scoring_image_size;
-                let fa_small = extractor.features(a, size, 0)?;
-                let ks: Vec<u8> = (0..ORIENTATIONS).collect();
-                let fbs = extractor.features_many(b, size, &ks)?;
-                let mut scores = Vec::with_capacity(fbs.len());
-                for fb in &fbs {
-                    scores.push(
-                        coarse(extractor.compute(), &fa_small, fb, &options.coarse, names)?.len(),
-                    );
-                }
-                let best = best_orientation(&scores);
-                if best == 0 {
-                    (0u8, scores, false, fb0, coarse0)
-                } else {
-                    // The small images chose a rotation; the full-size match decides
-                    // between it and the identity, whose match is already at hand.
-                    let fbk = extractor.features(b, options.max_image_size, best)?;
-                    let coarse_k = coarse(extractor.compute(), &fa, &fbk, &options.coarse, names)?;
-                    if coarse_k.len() > coarse0.len() {
-                        (best, scores, false, fbk, coarse_k)
-                    } else {
-                        (0u8, scores, false, fb0, coarse0)
-                    }
-                }
+        }
+    }
+    if !identity_accepted && options.scale == ScaleMode::Search {
+        // Each image magnified in turn at the orientation chosen, decided at full
+        // size by the geometric score (the mutual-match count does not tell a
+        // wrong scale apart: it scatters, but it is as large).
+        let mut best = geometric_score(&fa, &fb, &coarse_matches);
+        scale_scores.push(best);
+        for (ua, ub) in [(SCALE_SEARCH_UPSCALE, 1), (1, SCALE_SEARCH_UPSCALE)] {
+            let fa_c = extractor.features_scaled(a, options.max_image_size, ua, 0)?;
+            let fb_c = extractor.features_scaled(b, options.max_image_size, ub, rotation_k)?;
+            let coarse_c = coarse(extractor.compute(), &fa_c, &fb_c, &options.coarse, names)?;
+            let score = geometric_score(&fa_c, &fb_c, &coarse_c);
+            scale_scores.push(score);
+            if score > best {
+                best = score;
+                (fa, fb, coarse_matches) = (fa_c, fb_c, coarse_c);
+                (upscale_a, upscale_b) = (ua, ub);
             }
-        };
+        }
+    }
     let n = coarse_matches.len();
     let mut desc_a = Vec::with_capacity(n * DESC_DIM);
     let mut desc_b = Vec::with_capacity(n * DESC_DIM);
@@ -832,6 +974,9 @@ pub fn match_pair(
         confidence: Vec::with_capacity(fine.len()),
         rotation_k,
         orientation_scores,
+        upscale_a,
+        upscale_b,
+        scale_scores,
         identity_accepted,
         identity_coarse_matches,
         coarse_matches: n,
@@ -936,6 +1081,65 @@ mod tests {
         let q = r.canvas_from_base([-0.5, 10.0]);
         let p = f.to_original(q).unwrap();
         assert_eq!(p[0], 0.0);
+    }
+
+    #[test]
+    fn geometric_score_counts_matches_of_one_two_view_geometry() {
+        // Points at depths 4-12 seen by two cameras 1 apart (a 5° turn between them)
+        // on 320 x 240 canvases; each match is the pair of cells the point falls in.
+        let feat = || ImageFeatures {
+            original: [320, 240],
+            rotation: Rotation::new(0, 320, 240),
+            w8: 40,
+            h8: 30,
+            desc: Vec::new(),
+        };
+        let (a, b) = (feat(), feat());
+        let project = |x: f64, y: f64, z: f64| (160.0 + 200.0 * x / z, 120.0 + 200.0 * y / z);
+        let (c, s) = (5f64.to_radians().cos(), 5f64.to_radians().sin());
+        let mut state = 12345u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let cell = |(u, v): (f64, f64)| -> Option<u32> {
+            (u >= 0.0 && v >= 0.0 && u < 320.0 && v < 240.0)
+                .then(|| (v / 8.0) as u32 * 40 + (u / 8.0) as u32)
+        };
+        let mut consistent = Vec::new();
+        while consistent.len() < 300 {
+            let z = 4.0 + 8.0 * next();
+            let (x, y) = ((next() - 0.5) * z, (next() - 0.5) * 0.75 * z);
+            // Camera 2: rotated 5° about y, then shifted 1 along x.
+            let (x2, z2) = (c * x + s * z - 1.0, -s * x + c * z);
+            if let (Some(ia), Some(ib)) = (cell(project(x, y, z)), cell(project(x2, y, z2))) {
+                consistent.push(CoarseMatch {
+                    idx_a: ia,
+                    idx_b: ib,
+                    confidence: 0.5,
+                });
+            }
+        }
+        let n = consistent.len();
+        let all = geometric_score(&a, &b, &consistent);
+        assert!(all >= n * 9 / 10, "{all} of {n}");
+        let mut scattered = consistent.clone();
+        for m in &mut scattered {
+            m.idx_b = (next() * 1200.0) as u32;
+        }
+        let random = geometric_score(&a, &b, &scattered);
+        assert!(random <= n / 4, "{random} of {n}");
+        let mixed: Vec<CoarseMatch> = consistent
+            .iter()
+            .zip(&scattered)
+            .enumerate()
+            .map(|(i, (c, s))| if i % 2 == 0 { *c } else { *s })
+            .collect();
+        let half = geometric_score(&a, &b, &mixed);
+        assert!(half >= n * 2 / 5 && half <= n * 13 / 20, "{half} of {n}");
+        assert_eq!(geometric_score(&a, &b, &[]), 0);
     }
 
     #[test]

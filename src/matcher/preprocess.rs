@@ -129,6 +129,24 @@ pub fn network_size(width: u32, height: u32, max_image_size: u32) -> (u32, u32) 
     )
 }
 
+/// The network input size of an original of `width × height` brought to
+/// `max_image_size` and then magnified `upscale` times (1: [`network_size`]). The
+/// scale search ([`crate::matcher::pipeline`]) matches an image of coarser ground
+/// resolution at twice the size of its partner.
+pub fn network_size_scaled(
+    width: u32,
+    height: u32,
+    max_image_size: u32,
+    upscale: u32,
+) -> (u32, u32) {
+    let u = upscale.max(1);
+    network_size(
+        width.saturating_mul(u),
+        height.saturating_mul(u),
+        max_image_size.saturating_mul(u),
+    )
+}
+
 /// Resizes a gray image for the network (see module docs). `name` is used in
 /// errors only.
 pub fn prepare(
@@ -136,7 +154,18 @@ pub fn prepare(
     max_image_size: u32,
     name: &str,
 ) -> Result<Prepared, PreprocessError> {
-    let (w, h) = network_size(gray.width, gray.height, max_image_size);
+    prepare_scaled(gray, max_image_size, 1, name)
+}
+
+/// [`prepare`] at [`network_size_scaled`]: `upscale` 2 magnifies the network image
+/// twice (bilinear), so its grid has four times the cells.
+pub fn prepare_scaled(
+    gray: &GrayImage32,
+    max_image_size: u32,
+    upscale: u32,
+    name: &str,
+) -> Result<Prepared, PreprocessError> {
+    let (w, h) = network_size_scaled(gray.width, gray.height, max_image_size, upscale);
     if w == 0 || h == 0 {
         return Err(PreprocessError::TooSmall {
             name: name.to_owned(),
@@ -196,6 +225,19 @@ mod tests {
         assert_eq!(network_size(1440, 1080, 1440), (1440, 1056));
         assert_eq!(network_size(500, 300, 1440), (480, 288));
         assert_eq!(network_size(20, 300, 1440), (0, 288));
+    }
+
+    #[test]
+    fn upscaled_sizes_are_twice_the_base_before_rounding() {
+        // 800 x 600 at 800: base 800 x 576; twice: 1600 x 1200 rounded down to 1184.
+        assert_eq!(network_size_scaled(800, 600, 800, 1), (800, 576));
+        assert_eq!(network_size_scaled(800, 600, 800, 2), (1600, 1184));
+        // A large original is first brought to the limit, then magnified.
+        assert_eq!(network_size_scaled(6000, 4000, 1440, 2), (2880, 1920));
+        let g = GrayImage32::new(100, 70, vec![0.5; 7000]).unwrap();
+        let p = prepare_scaled(&g, 1440, 2, "t").unwrap();
+        assert_eq!((p.image.width, p.image.height), (192, 128));
+        assert!((p.scale_x - 100.0 / 192.0).abs() < 1e-12);
     }
 
     #[test]

@@ -106,7 +106,13 @@ impl MatchStore {
         &self.root
     }
 
-    fn feature_key(&self, image: &ImageSource, image_size: u32, k: u8) -> Option<String> {
+    fn feature_key(
+        &self,
+        image: &ImageSource,
+        image_size: u32,
+        upscale: u32,
+        k: u8,
+    ) -> Option<String> {
         let meta = std::fs::metadata(&image.path).ok()?;
         let mtime = meta
             .modified()
@@ -114,8 +120,14 @@ impl MatchStore {
             .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
             .map(|d| d.as_nanos())
             .unwrap_or(0);
+        // Unmagnified maps keep the names they had before the scale search.
+        let magnified = if upscale == 1 {
+            String::new()
+        } else {
+            format!("\0x{upscale}")
+        };
         Some(format!(
-            "v{STORE_VERSION}\0{}\0{}\0{mtime}\0{image_size}\0{k}\0{:016x}",
+            "v{STORE_VERSION}\0{}\0{}\0{mtime}\0{image_size}\0{k}\0{:016x}{magnified}",
             image.name,
             meta.len(),
             self.weights_hash
@@ -213,8 +225,14 @@ fn decode_features(key: &str, bytes: &[u8]) -> Option<ImageFeatures> {
 }
 
 impl FeatureCache for MatchStore {
-    fn load(&self, image: &ImageSource, image_size: u32, k: u8) -> Option<ImageFeatures> {
-        let key = self.feature_key(image, image_size, k)?;
+    fn load(
+        &self,
+        image: &ImageSource,
+        image_size: u32,
+        upscale: u32,
+        k: u8,
+    ) -> Option<ImageFeatures> {
+        let key = self.feature_key(image, image_size, upscale, k)?;
         let bytes = std::fs::read(self.feature_path(&key)).ok()?;
         decode_features(&key, &bytes)
     }
@@ -223,10 +241,11 @@ impl FeatureCache for MatchStore {
         &self,
         image: &ImageSource,
         image_size: u32,
+        upscale: u32,
         k: u8,
         features: &ImageFeatures,
     ) -> Result<(), String> {
-        let Some(key) = self.feature_key(image, image_size, k) else {
+        let Some(key) = self.feature_key(image, image_size, upscale, k) else {
             return Err(format!("cannot stat {}", image.path.display()));
         };
         write_atomically(&self.feature_path(&key), &encode_features(&key, features))
@@ -263,17 +282,19 @@ mod tests {
             h8: 8,
             desc: (0..4 * 8 * 64).map(|i| i as f32 * 0.5 - 3.0).collect(),
         };
-        assert!(store.load(&image, 64, 2).is_none());
-        store.save(&image, 64, 2, &f).unwrap();
-        assert_eq!(store.load(&image, 64, 2).unwrap(), f);
+        assert!(store.load(&image, 64, 1, 2).is_none());
+        store.save(&image, 64, 1, 2, &f).unwrap();
+        assert_eq!(store.load(&image, 64, 1, 2).unwrap(), f);
         // Another size, orientation or weights file: a miss.
-        assert!(store.load(&image, 128, 2).is_none());
-        assert!(store.load(&image, 64, 3).is_none());
+        assert!(store.load(&image, 128, 1, 2).is_none());
+        assert!(store.load(&image, 64, 1, 3).is_none());
+        // A magnified map is a map of its own.
+        assert!(store.load(&image, 64, 2, 2).is_none());
         let other = MatchStore::open(store.root(), 8).unwrap();
-        assert!(other.load(&image, 64, 2).is_none());
+        assert!(other.load(&image, 64, 1, 2).is_none());
         // A changed image (new length): a miss.
         std::fs::write(&image_path, b"a different, longer content").unwrap();
-        assert!(store.load(&image, 64, 2).is_none());
+        assert!(store.load(&image, 64, 1, 2).is_none());
         // No temporary files left behind.
         let leftovers: Vec<_> = std::fs::read_dir(store.root().join("features"))
             .unwrap()
