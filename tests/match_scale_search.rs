@@ -1,0 +1,148 @@
+//! The scale search (`tiepoint match --scale search`) matches a pair whose ground
+//! resolutions differ by 2.5x with the coarser image magnified twice.
+//!
+//! The images are generated: a procedural texture `T` (value noise, three octaves),
+//! A(x, y) = T(x, y) and B(x, y) = T(x / 2.5 + 96, y / 2.5 + 72), so B shows the middle
+//! of A 2.5 times closer, as a street-level image shows a facade an oblique aerial
+//! image sees from afar. The point at `p` in B is the point at `p / 2.5 + (96, 72)`
+//! in A. `--rotation_accept_fraction 2` makes the searches run whatever the plain
+//! match looks like, so the test is about the decision. Needs the XFeat weights;
+//! when they are missing the test fails under `CI=true` and otherwise prints a
+//! notice and returns.
+use std::path::Path;
+use std::process::Command;
+
+use tiepoint::colmap::database::Database;
+use tiepoint::matcher::weights_path::resolve_weights;
+
+const WIDTH: u32 = 480;
+const HEIGHT: u32 = 360;
+const ZOOM: f64 = 2.5;
+const OFFSET: [f64; 2] = [96.0, 72.0];
+
+fn hash(ix: i64, iy: i64, octave: u64) -> f64 {
+    let mut h = (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ octave.wrapping_mul(0x1656_67B1_9E37_79F9);
+    h ^= h >> 31;
+    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    h ^= h >> 29;
+    (h >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Value noise with cells of 24, 12 and 6 px of A.
+fn texture(x: f64, y: f64) -> u8 {
+    let mut v = 0.0;
+    let mut weight = 0.0;
+    for (octave, cell) in [(0u64, 24.0), (1, 12.0), (2, 6.0)] {
+        let (gx, gy) = (x / cell, y / cell);
+        let (ix, iy) = (gx.floor() as i64, gy.floor() as i64);
+        let (fx, fy) = (gx - gx.floor(), gy - gy.floor());
+        let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
+        let top = hash(ix, iy, octave) * (1.0 - sx) + hash(ix + 1, iy, octave) * sx;
+        let bottom = hash(ix, iy + 1, octave) * (1.0 - sx) + hash(ix + 1, iy + 1, octave) * sx;
+        let w = 1.0 / (octave as f64 + 1.0);
+        v += w * (top * (1.0 - sy) + bottom * sy);
+        weight += w;
+    }
+    (v / weight * 255.0).round().clamp(0.0, 255.0) as u8
+}
+
+/// The image showing `T(x / zoom + offset)` at pixel centre `x` (3x3 samples per pixel).
+fn write_image(path: &Path, zoom: f64, offset: [f64; 2]) {
+    let img = image::GrayImage::from_fn(WIDTH, HEIGHT, |x, y| {
+        let mut sum = 0.0;
+        for sy in 0..3 {
+            for sx in 0..3 {
+                let px = f64::from(x) + (f64::from(sx) + 0.5) / 3.0;
+                let py = f64::from(y) + (f64::from(sy) + 0.5) / 3.0;
+                sum += f64::from(texture(px / zoom + offset[0], py / zoom + offset[1]));
+            }
+        }
+        image::Luma([(sum / 9.0).round() as u8])
+    });
+    img.save(path).unwrap();
+}
+
+/// Runs `tiepoint match` with `--scale scale`; returns (correct, verified) matches and
+/// the pair's record from the match store.
+fn run(dir: &Path, images: &Path, scale: &str) -> (usize, usize, serde_json::Value) {
+    let db_path = dir.join(format!("{scale}.db"));
+    let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
+        .arg("match")
+        .arg("--database_path")
+        .arg(&db_path)
+        .arg("--image_path")
+        .arg(images)
+        .args(["--max_image_size", "480", "--tracks", "none", "--subpixel", "none"])
+        .args(["--rotation_accept_fraction", "2", "--scale", scale])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+    let db = Database::open_read_only(&db_path).unwrap();
+    let images = db.images().unwrap();
+    let id = |name: &str| images.iter().find(|i| i.name == name).unwrap().image_id;
+    let (ia, ib) = (id("a.png"), id("b.png"));
+    let (ka, kb) = (
+        db.keypoints(ia).unwrap().unwrap(),
+        db.keypoints(ib).unwrap().unwrap(),
+    );
+    let geometry = db.two_view_geometry(ia, ib).unwrap().unwrap();
+    let correct = geometry
+        .inlier_matches
+        .iter()
+        .filter(|m| {
+            let (pa, pb) = (ka.xy(m[0] as usize).unwrap(), kb.xy(m[1] as usize).unwrap());
+            let ex = f64::from(pb[0]) / ZOOM + OFFSET[0];
+            let ey = f64::from(pb[1]) / ZOOM + OFFSET[1];
+            // 1.5 px of A is 3.75 px of B.
+            (f64::from(pa[0]) - ex).hypot(f64::from(pa[1]) - ey) <= 1.5
+        })
+        .count();
+    let store = dir.join(format!("{scale}.db.tiepoint/pairs"));
+    let record = std::fs::read_dir(&store)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "json"))
+        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
+        .unwrap();
+    (correct, geometry.inlier_matches.len(), record)
+}
+
+#[test]
+fn a_pair_two_and_a_half_times_apart_in_scale_is_matched_with_the_coarser_image_magnified() {
+    match resolve_weights(None) {
+        Ok(p) if p.exists() => {}
+        _ => {
+            if std::env::var("CI").as_deref() == Ok("true") {
+                panic!("CI=true and the XFeat weights are missing");
+            }
+            eprintln!("notice: the XFeat weights are missing; match_scale_search checked nothing");
+            return;
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    write_image(&images.join("a.png"), 1.0, [0.0, 0.0]);
+    write_image(&images.join("b.png"), ZOOM, OFFSET);
+
+    let (plain_correct, plain_verified, plain) = run(dir.path(), &images, "none");
+    let (correct, verified, searched) = run(dir.path(), &images, "search");
+    eprintln!(
+        "scale none: {plain_correct} of {plain_verified} verified matches correct; \
+         search: {correct} of {verified} ({searched})"
+    );
+    assert_eq!(plain["scale_scores"], serde_json::json!([]), "{plain}");
+    assert_eq!(plain["upscale_image1"], 1, "{plain}");
+    // A, the coarser image, was magnified; B was not.
+    assert_eq!(searched["upscale_image1"], 2, "{searched}");
+    assert_eq!(searched["upscale_image2"], 1, "{searched}");
+    let scores = searched["scale_scores"].as_array().unwrap();
+    assert_eq!(scores.len(), 3, "{searched}");
+    assert!(scores[1].as_u64() > scores[0].as_u64(), "{searched}");
+    assert!(correct >= 100, "{correct} of {verified} correct");
+    assert!(correct * 10 >= verified * 8, "{correct} of {verified} correct");
+    assert!(correct > plain_correct, "{correct} vs {plain_correct}");
+}
