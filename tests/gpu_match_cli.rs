@@ -16,6 +16,10 @@
 //! inlier counts, every keypoint within 0.05 px. A run that finds no adapter fails (`--device gpu` is an error then); the test prints
 //! the adapter line the command printed.
 //!
+//! Both runs match the images as they are (`--rotation none --scale none`): the
+//! searches only add matches of the same kernels on other canvases, at a cost
+//! software Vulkan pays many times over.
+//!
 //! Without the feature: `--device gpu` exits 2 naming the missing feature, and
 //! `--device auto` runs on the CPU and says so.
 //!
@@ -54,6 +58,8 @@ fn run_match(db: &Path, images: &Path, device: &str) -> Output {
             "--max_image_size",
             "256",
             "--rotation",
+            "none",
+            "--scale",
             "none",
             "--device",
             device,

@@ -74,7 +74,14 @@ fn run(dir: &Path, images: &Path, scale: &str) -> (usize, usize, serde_json::Val
         .arg(&db_path)
         .arg("--image_path")
         .arg(images)
-        .args(["--max_image_size", "480", "--tracks", "none", "--subpixel", "none"])
+        .args([
+            "--max_image_size",
+            "480",
+            "--tracks",
+            "none",
+            "--subpixel",
+            "none",
+        ])
         .args(["--rotation_accept_fraction", "2", "--scale", scale])
         .output()
         .unwrap();
@@ -143,6 +150,9 @@ fn a_pair_two_and_a_half_times_apart_in_scale_is_matched_with_the_coarser_image_
     assert_eq!(scores.len(), 3, "{searched}");
     assert!(scores[1].as_u64() > scores[0].as_u64(), "{searched}");
     assert!(correct >= 100, "{correct} of {verified} correct");
-    assert!(correct * 10 >= verified * 8, "{correct} of {verified} correct");
+    assert!(
+        correct * 10 >= verified * 8,
+        "{correct} of {verified} correct"
+    );
     assert!(correct > plain_correct, "{correct} vs {plain_correct}");
 }
