@@ -23,8 +23,10 @@
 //! included about 200 wrong ones with 15–195 verified matches each (repeated facade
 //! structure), and the mapper built one model of 23 images with most poses wrong;
 //! with these options, 23 images with a median position error of 0.12 m. SIFT with
-//! the same options builds no model (its pairs have too few matches). The report
-//! states both runs' options. Wall times are measured per step on this machine, in
+//! the same options builds no model (its pairs have too few matches). They are not
+//! enough in general: on seed 1 the same options give an aerial-only model and a
+//! street-level one (the wrong pairs, not the thresholds, are the open problem). The
+//! report states both runs' options. Wall times are measured per step on this machine, in
 //! this run. An existing non-empty workspace
 //! is refused unless `--overwrite`, which replaces only what the demo writes.
 use std::collections::BTreeMap;
