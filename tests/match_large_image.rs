@@ -6,9 +6,12 @@
 //! `p − (240, 160)` in B. Needs the XFeat weights (`$TIEPOINT_WEIGHTS` or
 //! `$TIEPOINT_CACHE/xfeat.pt`); when they are missing the test fails under `CI=true`
 //! and otherwise prints a notice and returns.
+mod texture_support;
+
 use std::path::Path;
 use std::process::Command;
 
+use texture_support::value_noise;
 use tiepoint::colmap::database::Database;
 use tiepoint::matcher::weights_path::resolve_weights;
 
@@ -18,33 +21,10 @@ const SHIFT: [f64; 2] = [240.0, 160.0];
 /// Network size: 6000 px become 512 (ratio ≈ 11.7 original pixels per network pixel).
 const SIZE: &str = "512";
 
-fn hash(ix: i64, iy: i64, octave: u64) -> f64 {
-    let mut h = (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ octave.wrapping_mul(0x1656_67B1_9E37_79F9);
-    h ^= h >> 31;
-    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    h ^= h >> 29;
-    (h >> 11) as f64 / (1u64 << 53) as f64
-}
-
 /// Value noise, three octaves with cells of 160, 80 and 40 px (coarse enough to
 /// survive the 11.7× reduction).
 fn texture(x: f64, y: f64) -> u8 {
-    let mut v = 0.0;
-    let mut weight = 0.0;
-    for (octave, cell) in [(0u64, 160.0), (1, 80.0), (2, 40.0)] {
-        let (gx, gy) = (x / cell, y / cell);
-        let (ix, iy) = (gx.floor() as i64, gy.floor() as i64);
-        let (fx, fy) = (gx - gx.floor(), gy - gy.floor());
-        let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
-        let top = hash(ix, iy, octave) * (1.0 - sx) + hash(ix + 1, iy, octave) * sx;
-        let bottom = hash(ix, iy + 1, octave) * (1.0 - sx) + hash(ix + 1, iy + 1, octave) * sx;
-        let w = 1.0 / (octave as f64 + 1.0);
-        v += w * (top * (1.0 - sy) + bottom * sy);
-        weight += w;
-    }
-    (v / weight * 255.0).round().clamp(0.0, 255.0) as u8
+    value_noise(x, y, &[160.0, 80.0, 40.0])
 }
 
 fn write_image(path: &Path, shift: [f64; 2]) {

@@ -9,9 +9,12 @@
 //! match looks like, so the test is about the decision. Needs the XFeat weights;
 //! when they are missing the test fails under `CI=true` and otherwise prints a
 //! notice and returns.
+mod texture_support;
+
 use std::path::Path;
 use std::process::Command;
 
+use texture_support::value_noise;
 use tiepoint::colmap::database::Database;
 use tiepoint::matcher::weights_path::resolve_weights;
 
@@ -20,32 +23,9 @@ const HEIGHT: u32 = 360;
 const ZOOM: f64 = 2.5;
 const OFFSET: [f64; 2] = [96.0, 72.0];
 
-fn hash(ix: i64, iy: i64, octave: u64) -> f64 {
-    let mut h = (ix as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (iy as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ octave.wrapping_mul(0x1656_67B1_9E37_79F9);
-    h ^= h >> 31;
-    h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    h ^= h >> 29;
-    (h >> 11) as f64 / (1u64 << 53) as f64
-}
-
 /// Value noise with cells of 24, 12 and 6 px of A.
 fn texture(x: f64, y: f64) -> u8 {
-    let mut v = 0.0;
-    let mut weight = 0.0;
-    for (octave, cell) in [(0u64, 24.0), (1, 12.0), (2, 6.0)] {
-        let (gx, gy) = (x / cell, y / cell);
-        let (ix, iy) = (gx.floor() as i64, gy.floor() as i64);
-        let (fx, fy) = (gx - gx.floor(), gy - gy.floor());
-        let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
-        let top = hash(ix, iy, octave) * (1.0 - sx) + hash(ix + 1, iy, octave) * sx;
-        let bottom = hash(ix, iy + 1, octave) * (1.0 - sx) + hash(ix + 1, iy + 1, octave) * sx;
-        let w = 1.0 / (octave as f64 + 1.0);
-        v += w * (top * (1.0 - sy) + bottom * sy);
-        weight += w;
-    }
-    (v / weight * 255.0).round().clamp(0.0, 255.0) as u8
+    value_noise(x, y, &[24.0, 12.0, 6.0])
 }
 
 /// The image showing `T(x / zoom + offset)` at pixel centre `x` (3x3 samples per pixel).
