@@ -136,12 +136,13 @@ pub struct MatchArgs {
     /// In-plane rotation handling.
     #[arg(long = "rotation", value_enum, default_value = "search")]
     pub rotation: RotationArg,
-    /// Relative scale handling: the scale search runs with the rotation search, on the
-    /// same small images, when the unrotated match is not clear.
+    /// Relative scale handling: when the unrotated match is not clear, A and then B
+    /// are also matched magnified twice at full size, after the rotation search, and
+    /// the candidate with most coarse matches on one two-view geometry is kept.
     #[arg(long = "scale", value_enum, default_value = "search")]
     pub scale: ScaleArg,
-    /// Longest side of the images the rotation and scale searches score on (default
-    /// 256, at most --max_image_size).
+    /// Longest side of the images the rotation search scores on (default 256, at
+    /// most --max_image_size).
     #[arg(
         long = "rotation_scoring_size",
         visible_alias = "rotation-scoring-size"
