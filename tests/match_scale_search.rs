@@ -9,6 +9,7 @@
 //! match looks like, so the test is about the decision. Needs the XFeat weights;
 //! when they are missing the test fails under `CI=true` and otherwise prints a
 //! notice and returns.
+mod support;
 mod texture_support;
 
 use std::path::Path;
@@ -16,7 +17,6 @@ use std::process::Command;
 
 use texture_support::value_noise;
 use tiepoint::colmap::database::Database;
-use tiepoint::matcher::weights_path::resolve_weights;
 
 const WIDTH: u32 = 480;
 const HEIGHT: u32 = 360;
@@ -99,15 +99,8 @@ fn run(dir: &Path, images: &Path, scale: &str) -> (usize, usize, serde_json::Val
 
 #[test]
 fn a_pair_two_and_a_half_times_apart_in_scale_is_matched_with_the_coarser_image_magnified() {
-    match resolve_weights(None) {
-        Ok(p) if p.exists() => {}
-        _ => {
-            if std::env::var("CI").as_deref() == Ok("true") {
-                panic!("CI=true and the XFeat weights are missing");
-            }
-            eprintln!("notice: the XFeat weights are missing; match_scale_search checked nothing");
-            return;
-        }
+    if support::weights().is_none() {
+        return;
     }
     let dir = tempfile::tempdir().unwrap();
     let images = dir.path().join("images");
