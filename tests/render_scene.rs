@@ -440,3 +440,77 @@ fn colmap_model_converter_reads_the_gt_model() {
         );
     }
 }
+
+/// Distance (m) in the ground plane from `p` to the footprint of `b`.
+fn footprint_distance(b: &tiepoint::synthetic::render::RenderBuilding, p: &Vector3<f64>) -> f64 {
+    let l = b.to_local(p);
+    let dx = (l.x.abs() - b.half_size[0]).max(0.0);
+    let dy = (l.y.abs() - b.half_size[1]).max(0.0);
+    dx.hypot(dy)
+}
+
+#[test]
+fn street_level_cameras_see_facades_at_about_2_to_4_times_the_aerial_detail() {
+    // The documented geometry of the default scene (render module docs, README): ground
+    // cameras on the ring road stay on the pavement, a few metres from the nearest
+    // building, and the facades near the image centres are seen with a median ground
+    // sampling distance 3-4 times finer than from the air (the paper's datasets: 2-4x),
+    // measured by ray casting.
+    let mut nearest = f64::INFINITY;
+    let mut ratios = Vec::new();
+    for seed in 0..6 {
+        let scene = RenderScene::generate(&RenderOptions {
+            seed,
+            ..RenderOptions::default()
+        })
+        .expect("scene");
+        let mut gsd = |aerial: bool| -> Vec<f64> {
+            let mut out = Vec::new();
+            for cam in scene.cameras.iter().filter(|c| c.aerial == aerial) {
+                let c = cam.center_in_world();
+                if !aerial {
+                    for b in &scene.buildings {
+                        nearest = nearest.min(footprint_distance(b, &c));
+                    }
+                }
+                let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+                for (fx, fy) in [(0.5, 0.5), (0.3, 0.5), (0.7, 0.5), (0.5, 0.35)] {
+                    let dir = cam.ray_in_world(fx * w, fy * h);
+                    if let Some(hit) = scene.cast(&c, &dir) {
+                        if matches!(
+                            hit.surface,
+                            tiepoint::synthetic::render::HitSurface::Facade { .. }
+                        ) {
+                            // Metres per pixel across the line of sight: distance
+                            // over focal (as the docs state it; obliquity aside).
+                            out.push(hit.t * dir.norm() / cam.focal);
+                        }
+                    }
+                }
+            }
+            out.sort_by(|a, b| a.total_cmp(b));
+            out
+        };
+        let aerial = gsd(true);
+        let ground = gsd(false);
+        assert!(!aerial.is_empty() && !ground.is_empty(), "seed {seed}: no facade hits");
+        let median = |v: &[f64]| v[v.len() / 2];
+        let ratio = median(&aerial) / median(&ground);
+        eprintln!(
+            "seed {seed}: facade GSD aerial median {:.1} cm, ground median {:.1} cm (range {:.1}-{:.1}), ratio {ratio:.2}",
+            100.0 * median(&aerial),
+            100.0 * median(&ground),
+            100.0 * ground[0],
+            100.0 * ground[ground.len() - 1]
+        );
+        ratios.push(ratio);
+    }
+    eprintln!("nearest building to a ground camera: {nearest:.2} m");
+    assert!(
+        nearest >= 4.0,
+        "a ground camera stands {nearest:.2} m from a building, off the pavement"
+    );
+    for r in ratios {
+        assert!((2.5..=4.5).contains(&r), "aerial/ground GSD ratio {r:.2}");
+    }
+}

@@ -18,9 +18,12 @@
 //!   Ground cameras: a walk along `ground_arc_deg` of the ring road at eye height
 //!   (consecutive views about 8 m apart, overlapping), looking towards the centre
 //!   with jittered heading and a slight upward pitch; the far side of the block is
-//!   seen from the air only. With the defaults the ground
-//!   sampling distance on the facades is about 1.5–3.5 cm for ground images (8–20 m
-//!   away) and about 6–7 cm for aerial ones (about 52 m away): 2–4x apart.
+//!   seen from the air only. Near the outer corners of the buildings the walk passes
+//!   within a few metres of a wall (at least 4.6 m over seeds 0–5), as on a pavement.
+//!   With the defaults the ground sampling distance (distance over focal length) on
+//!   the facades near the image centres has a median of about 2 cm for ground images
+//!   (0.8–8 cm) and 7–8 cm for aerial ones: 3.1–4.1x apart (seeds 0–5,
+//!   `tests/render_scene.rs`).
 //! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
 //!   light; the sky is a gradient. 8-bit output with gamma 2.2; images are PNG.
 //! - Everything depends only on the seed and the options; pixels are independent,
