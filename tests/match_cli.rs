@@ -250,3 +250,44 @@ fn rotation_search_recovers_a_135_degree_rotation() {
     assert_eq!(info.len(), 1);
     assert_eq!(info[0]["rotation_of_image2_deg"], 225.0, "{}", info[0]);
 }
+
+#[test]
+fn a_rotation_that_makes_the_match_clear_skips_the_scale_search() {
+    // An image against its own copy turned by 90°: the identity is not clear, the
+    // rotation search finds the turn, and the match is then clear, so the two
+    // magnified candidates of the scale search are not tried (`scale_scores` empty).
+    if requirements().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    copy("graf1.png", &images);
+    let graf1 = image::open(Path::new(DATA).join("graf1.png"))
+        .unwrap()
+        .to_rgb8();
+    rotated(&graf1, 90.0)
+        .save(images.join("turned.png"))
+        .unwrap();
+    let db = dir.path().join("search.db");
+    let out = tiepoint_match(&db, &images, &["--tracks", "none"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let inliers = single_pair_inliers(&db);
+    assert!(inliers >= 200, "kept {inliers}");
+    let pairs = dir.path().join("search.db.tiepoint/pairs");
+    let info: Vec<serde_json::Value> = std::fs::read_dir(&pairs)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
+        .collect();
+    assert_eq!(info.len(), 1);
+    assert_eq!(info[0]["identity_accepted"], false, "{}", info[0]);
+    assert_eq!(info[0]["rotation_of_image2_deg"], 270.0, "{}", info[0]);
+    assert_eq!(
+        info[0]["scale_scores"],
+        serde_json::json!([]),
+        "{}",
+        info[0]
+    );
+}

@@ -493,7 +493,10 @@ fn street_level_cameras_see_facades_at_about_2_to_4_times_the_aerial_detail() {
         };
         let aerial = gsd(true);
         let ground = gsd(false);
-        assert!(!aerial.is_empty() && !ground.is_empty(), "seed {seed}: no facade hits");
+        assert!(
+            !aerial.is_empty() && !ground.is_empty(),
+            "seed {seed}: no facade hits"
+        );
         let median = |v: &[f64]| v[v.len() / 2];
         let ratio = median(&aerial) / median(&ground);
         eprintln!(

@@ -899,7 +899,12 @@ pub fn match_pair(
             }
         }
     }
-    if !identity_accepted && options.scale == ScaleMode::Search {
+    // A rotation that made the match clear (the identity's test, on the rotated
+    // grids) settles the pair: the scale candidates would cost two full-size matches
+    // for nothing (on rotated copies of one image they never won).
+    let rotation_accepted = rotation_k != 0
+        && identity_is_clear(coarse_matches.len(), fa.cells().min(fb.cells()), options);
+    if !identity_accepted && !rotation_accepted && options.scale == ScaleMode::Search {
         // Each image magnified in turn at the orientation chosen, decided at full
         // size by the geometric score (the mutual-match count does not tell a
         // wrong scale apart: it scatters, but it is as large).
