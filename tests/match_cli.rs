@@ -5,6 +5,8 @@
 //! Needs the images, the weights (`$TIEPOINT_WEIGHTS` or `$TIEPOINT_CACHE/xfeat.pt`)
 //! and `colmap`; when one is missing the test fails under `CI=true` and otherwise prints
 //! a notice and returns.
+mod support;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -101,6 +103,20 @@ fn rotated(img: &image::RgbImage, degrees: f64) -> image::RgbImage {
 }
 
 /// Verified inliers of the only pair in the database.
+/// A temporary folder with `images/graf1.png` and `images/turned.png`, the image
+/// `name` of the data folder turned by `degrees`.
+fn graf1_and_turned(name: &str, degrees: f64) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    copy("graf1.png", &images);
+    let img = image::open(Path::new(DATA).join(name)).unwrap().to_rgb8();
+    rotated(&img, degrees)
+        .save(images.join("turned.png"))
+        .unwrap();
+    (dir, images)
+}
+
 fn single_pair_inliers(db: &Path) -> usize {
     let db = Database::open_read_only(db).unwrap();
     let geometries = db.all_two_view_geometries().unwrap();
@@ -208,16 +224,7 @@ fn rotation_search_recovers_a_135_degree_rotation() {
     if requirements().is_none() {
         return;
     }
-    let dir = tempfile::tempdir().unwrap();
-    let images = dir.path().join("images");
-    std::fs::create_dir(&images).unwrap();
-    copy("graf1.png", &images);
-    let graf3 = image::open(Path::new(DATA).join("graf3.png"))
-        .unwrap()
-        .to_rgb8();
-    rotated(&graf3, 135.0)
-        .save(images.join("turned.png"))
-        .unwrap();
+    let (dir, images) = graf1_and_turned("graf3.png", 135.0);
 
     let db_none = dir.path().join("none.db");
     let none = tiepoint_match(
@@ -240,13 +247,7 @@ fn rotation_search_recovers_a_135_degree_rotation() {
     );
 
     // The orientation chosen undoes the 135° turn: 225° (= −135°) in the same convention.
-    let pairs = dir.path().join("search.db.tiepoint/pairs");
-    let info: Vec<serde_json::Value> = std::fs::read_dir(&pairs)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
-        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
-        .collect();
+    let info = support::pair_records(&dir.path().join("search.db.tiepoint"));
     assert_eq!(info.len(), 1);
     assert_eq!(info[0]["rotation_of_image2_deg"], 225.0, "{}", info[0]);
 }
@@ -259,28 +260,13 @@ fn a_rotation_that_makes_the_match_clear_skips_the_scale_search() {
     if requirements().is_none() {
         return;
     }
-    let dir = tempfile::tempdir().unwrap();
-    let images = dir.path().join("images");
-    std::fs::create_dir(&images).unwrap();
-    copy("graf1.png", &images);
-    let graf1 = image::open(Path::new(DATA).join("graf1.png"))
-        .unwrap()
-        .to_rgb8();
-    rotated(&graf1, 90.0)
-        .save(images.join("turned.png"))
-        .unwrap();
+    let (dir, images) = graf1_and_turned("graf1.png", 90.0);
     let db = dir.path().join("search.db");
     let out = tiepoint_match(&db, &images, &["--tracks", "none"]);
     assert_eq!(out.code, 0, "{}", out.stderr);
     let inliers = single_pair_inliers(&db);
     assert!(inliers >= 200, "kept {inliers}");
-    let pairs = dir.path().join("search.db.tiepoint/pairs");
-    let info: Vec<serde_json::Value> = std::fs::read_dir(&pairs)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
-        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
-        .collect();
+    let info = support::pair_records(&dir.path().join("search.db.tiepoint"));
     assert_eq!(info.len(), 1);
     assert_eq!(info[0]["identity_accepted"], false, "{}", info[0]);
     assert_eq!(info[0]["rotation_of_image2_deg"], 270.0, "{}", info[0]);

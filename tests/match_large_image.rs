@@ -6,6 +6,7 @@
 //! `p − (240, 160)` in B. Needs the XFeat weights (`$TIEPOINT_WEIGHTS` or
 //! `$TIEPOINT_CACHE/xfeat.pt`); when they are missing the test fails under `CI=true`
 //! and otherwise prints a notice and returns.
+mod support;
 mod texture_support;
 
 use std::path::Path;
@@ -107,13 +108,7 @@ fn a_6000_by_4000_pair_is_resized_and_matched_in_original_pixels() {
         "median shift ({mx:.1}, {my:.1}), expected {SHIFT:?}"
     );
     // A shifted copy is no rotation: the orientation search was skipped.
-    let pairs = dir.path().join("db.db.tiepoint/pairs");
-    let info: Vec<serde_json::Value> = std::fs::read_dir(&pairs)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "json"))
-        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
-        .collect();
+    let info = support::pair_records(&dir.path().join("db.db.tiepoint"));
     assert_eq!(info.len(), 1);
     assert_eq!(info[0]["identity_accepted"], true, "{}", info[0]);
     assert_eq!(info[0]["rotation_of_image2_deg"], 0.0, "{}", info[0]);

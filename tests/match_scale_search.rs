@@ -87,13 +87,10 @@ fn run(dir: &Path, images: &Path, scale: &str) -> (usize, usize, serde_json::Val
             (f64::from(pa[0]) - ex).hypot(f64::from(pa[1]) - ey) <= 1.5
         })
         .count();
-    let store = dir.join(format!("{scale}.db.tiepoint/pairs"));
-    let record = std::fs::read_dir(&store)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| p.extension().is_some_and(|e| e == "json"))
-        .map(|p| serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap())
-        .unwrap();
+    let record = support::pair_records(&dir.join(format!("{scale}.db.tiepoint")))
+        .into_iter()
+        .next()
+        .expect("one pair record");
     (correct, geometry.inlier_matches.len(), record)
 }
 

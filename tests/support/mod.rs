@@ -134,3 +134,20 @@ pub fn analyzer_value(text: &str, label: &str) -> f64 {
         .trim_end_matches("px");
     value.parse().unwrap_or_else(|e| panic!("`{line}`: {e}"))
 }
+
+/// The pair records (`<store>/pairs/*.json`) of a match store, in file-name order.
+pub fn pair_records(store: &Path) -> Vec<serde_json::Value> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(store.join("pairs"))
+        .unwrap_or_else(|e| panic!("{}: {e}", store.join("pairs").display()))
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    paths.sort();
+    paths
+        .iter()
+        .map(|p| {
+            let text = std::fs::read_to_string(p).unwrap();
+            serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+        })
+        .collect()
+}
