@@ -138,7 +138,8 @@ pub struct MatchArgs {
     pub rotation: RotationArg,
     /// Relative scale handling: when the unrotated match is not clear, A and then B
     /// are also matched magnified twice at full size, after the rotation search, and
-    /// the candidate with most coarse matches on one two-view geometry is kept.
+    /// the candidate with most coarse matches on one two-view geometry is kept
+    /// (skipped when the turn the rotation search chose makes the match clear).
     #[arg(long = "scale", value_enum, default_value = "search")]
     pub scale: ScaleArg,
     /// Longest side of the images the rotation search scores on (default 256, at

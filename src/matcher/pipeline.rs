@@ -74,6 +74,10 @@
 //! - The cost is two more full-size coarse matches, one of four times the cells, on
 //!   the pairs that are not clear (about 1.7 s a pair at 800 px on 2 cores instead of
 //!   0.35 s); `--scale none` turns it off.
+//! - It is skipped when the rotation search chose a turn that makes the match clear
+//!   (the identity's test on the turned grids): on the 70 rotated Sacre Coeur pairs
+//!   (`colmap_scripts/rotation_bench.sh`) no magnified candidate ever won, and the
+//!   skip cut the run from 1,528 to 427 CPU s with the same inliers in every pair.
 //!
 //! # Geometry of a rotated copy
 //! Coordinates here are *corner* coordinates (the first pixel spans `[0, 1]`, its centre
