@@ -454,8 +454,8 @@ fn street_level_cameras_see_facades_at_about_2_to_4_times_the_aerial_detail() {
     // The documented geometry of the default scene (render module docs, README): ground
     // cameras on the ring road stay on the pavement, a few metres from the nearest
     // building, and the facades near the image centres are seen with a median ground
-    // sampling distance 3-4 times finer than from the air (the paper's datasets: 2-4x),
-    // measured by ray casting.
+    // sampling distance 3-4 times finer than from the air, measured by ray casting.
+    // (The demo's requirement is 2-4x; the paper's datasets are 1.45-2.1x, Table 1.)
     let mut nearest = f64::INFINITY;
     let mut ratios = Vec::new();
     for seed in 0..6 {

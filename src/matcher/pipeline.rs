@@ -50,7 +50,8 @@
 //!
 //! # Scale robustness (decided, with the reason)
 //! XFeat is not scale invariant either. An oblique aerial image sees a facade at a
-//! ground resolution 2–4 times coarser than a street-level image, and at equal
+//! ground resolution 1.5–4 times coarser than a street-level image (the paper's
+//! datasets: 1.45–2.1 times, its Table 1; the demo scene: 3.1–4.1), and at equal
 //! network sizes the two rarely match: on the demo scene (`tiepoint demo`, 800 px
 //! images, 140 aerial-ground pairs) 17 pairs came out right (GT epipolar error of
 //! the verified inliers, median below 2 px) with 2,562 inliers. With the aerial

@@ -23,7 +23,24 @@
 //!   With the defaults the ground sampling distance (distance over focal length) on
 //!   the facades near the image centres has a median of about 2 cm for ground images
 //!   (0.8–8 cm) and 7–8 cm for aerial ones: 3.1–4.1x apart (seeds 0–5,
-//!   `tests/render_scene.rs`).
+//!   `tests/render_scene.rs`). The paper's four aerial-ground datasets are closer
+//!   (its Table 1, aerial / ground GSD: 1.10 / 0.53, 0.56 / 0.28, 1.69 / 1.06 and
+//!   1.93 / 1.33 cm, so 1.45–2.1x). Lenses nearer those datasets were tried on seed 0
+//!   with `tiepoint demo` and not kept, because the demo then registered fewer images
+//!   (21 of 24 rather than 23; g00–g02, at the start of the walk, were left out):
+//!   - aerial focal 1100 px (a 40° field of view), ground focal 550 px (72°, the
+//!     16 mm lens on APS-C of two of the datasets): GSD 1.55–2.71x apart over seeds
+//!     0–5 (2.63 on seed 0). tiepoint: 21 images, refined median position error
+//!     0.051 m. COLMAP SIFT: 22 images, median 1.32 m, max 21.6 m (partly wrong).
+//!     The narrower aerial view also gave more wrong aerial-aerial pairs (pairs of 100
+//!     or more verified matches whose GT epipolar error is 2 px or more: 50, against
+//!     38 with the defaults).
+//!   - ground focal 550 px only: 2.01–3.62x (3.62 on seed 0). tiepoint: 21 images,
+//!     median 0.038 m. SIFT: 18 images, median 0.079 m.
+//!
+//!   So the scene's GSD gap is wider than the paper's. Closing it helps SIFT (18 and
+//!   22 images against 15 with the defaults) but not tiepoint, whose missing images
+//!   come from wrong pairs (repeated facade structure), not from the gap.
 //! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
 //!   light; the sky is a gradient. 8-bit output with gamma 2.2; images are PNG.
 //! - Everything depends only on the seed and the options; pixels are independent,
