@@ -38,9 +38,17 @@
 //!   - ground focal 550 px only: 2.01–3.62x (3.62 on seed 0). tiepoint: 21 images,
 //!     median 0.038 m. SIFT: 18 images, median 0.079 m.
 //!
+//!   A denser walk was tried the same way: the 14 ground views along 150° of the ring
+//!   instead of 210° (about 5.8 m apart instead of 8 m). tiepoint registered all 24
+//!   images, but with poses partly wrong (median position error 2.4 m, max 44 m);
+//!   SIFT registered 14, median 1.8 m. Not kept either.
+//!
 //!   So the scene's GSD gap is wider than the paper's. Closing it helps SIFT (18 and
-//!   22 images against 15 with the defaults) but not tiepoint, whose missing images
-//!   come from wrong pairs (repeated facade structure), not from the gap.
+//!   22 images against 15 with the defaults) but not tiepoint. Its missing images
+//!   come from wrong pairs (repeated facade structure) and from walls that only two
+//!   street-level views see: on seed 0, g02's one right pair (g01–g02, 2,487 verified
+//!   matches) lies on a wall no other image matched, so none of its matches has a 3D
+//!   point and the scale of that pair cannot be fixed from the images.
 //! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
 //!   light; the sky is a gradient. 8-bit output with gamma 2.2; images are PNG.
 //! - Everything depends only on the seed and the options; pixels are independent,
