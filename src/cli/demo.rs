@@ -26,11 +26,11 @@
 //! the same options builds no model (its pairs have too few matches). They are not
 //! enough in general: on seed 1 the same options give an aerial-only model and a
 //! street-level one (the wrong pairs, not the thresholds, are the open problem). The
-//! street-level model (2 aerial and 11 ground images) is itself wrong, 12–20 m off
-//! with its ground images alone aligned, so merging the two models cannot help: of the
-//! 148 3D–3D correspondences their verified matches give, a RANSAC similarity keeps 30,
-//! and the merged cameras are 12 m off (median). The
-//! report states both runs' options. Wall times are measured per step on this machine, in
+//! street-level model (2 aerial and 11 ground images) is itself wrong: with its ground
+//! images alone aligned, they are 0.5–21 m off (median 13 m). So merging the two
+//! models cannot help: of the 148 3D–3D correspondences their verified matches give, a
+//! RANSAC similarity keeps 30, and the merged cameras are 12 m off (median). The report
+//! states both runs' options. Wall times are measured per step on this machine, in
 //! this run. An existing non-empty workspace
 //! is refused unless `--overwrite`, which replaces only what the demo writes.
 use std::collections::BTreeMap;
