@@ -29,7 +29,15 @@
 //! street-level model (2 aerial and 11 ground images) is itself wrong: with its ground
 //! images alone aligned, they are 0.5–21 m off (median 13 m). So merging the two
 //! models cannot help: of the 148 3D–3D correspondences their verified matches give, a
-//! RANSAC similarity keeps 30, and the merged cameras are 12 m off (median). The report
+//! RANSAC similarity keeps 30, and the merged cameras are 12 m off (median). With only
+//! the pairs of 300 or more verified matches (none of them wrong on seed 1) and
+//! COLMAP's 30 pose inliers, the mapper builds a right street-level model (11 images,
+//! median 0.31 m) beside the aerial one, but the two share one 3D-3D correspondence:
+//! the aerial-ground pairs have fewer matches than that. Street views 8 m apart see few
+//! of the points their predecessors triangulated (61-442 when registered), so tracks
+//! are short (2.5) and a 60-inlier pose threshold rejects many of them. Giving the
+//! mapper the true focal lengths as priors made it worse (seed 0: 22 images, median
+//! 4.8 m off; seed 1: a 23-image model 10.7 m off). The report
 //! states both runs' options. Wall times are measured per step on this machine, in
 //! this run. An existing non-empty workspace
 //! is refused unless `--overwrite`, which replaces only what the demo writes.
