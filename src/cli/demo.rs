@@ -31,7 +31,7 @@
 //! models cannot help: of the 148 3D–3D correspondences their verified matches give, a
 //! RANSAC similarity keeps 30, and the merged cameras are 12 m off (median). With only
 //! the pairs of 300 or more verified matches (none of them wrong on seed 1) and
-//! COLMAP's 30 pose inliers, the mapper builds a right street-level model (11 images,
+//! COLMAP's defaults otherwise, the mapper builds a right street-level model (11 images,
 //! median 0.31 m) beside the aerial one, but the two share one 3D-3D correspondence:
 //! the aerial-ground pairs have fewer matches than that. Street views 8 m apart see few
 //! of the points their predecessors triangulated (61-442 when registered), so tracks
