@@ -13,6 +13,7 @@ pub mod eval;
 pub mod match_cmd;
 pub mod model_convert;
 pub mod model_stats;
+pub mod prune_pairs;
 pub mod refine;
 pub mod synth;
 
@@ -36,6 +37,7 @@ Examples:
   tiepoint synth --output_path /tmp/scene --seed 0
   tiepoint demo --workspace_path /tmp/tiepoint-demo
   tiepoint refine --database_path db.db --image_path images --input_path sparse/0 --output_path refined
+  tiepoint prune_pairs --database_path db.db --input_path strong --output_path pruned.db
 ";
 
 #[derive(Debug, Parser)]
@@ -69,6 +71,9 @@ pub enum Command {
     /// Bundle adjustment, observation filtering and track repair in rounds (1.5, 1.0 px).
     #[command(name = "refine")]
     Refine(refine::RefineArgs),
+    /// Copy a COLMAP database without the verified pairs a model contradicts.
+    #[command(name = "prune_pairs")]
+    PrunePairs(prune_pairs::PruneArgs),
     #[command(name = "synth")]
     Synth(synth::SynthArgs),
 }
@@ -82,6 +87,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::ModelConvert(args) => model_convert::run(args),
         Command::ModelStats(args) => model_stats::run(args),
         Command::Refine(args) => refine::run(args),
+        Command::PrunePairs(args) => prune_pairs::run(args),
         Command::Synth(args) => synth::run(args),
     }
 }

@@ -249,7 +249,7 @@ pub struct RefineArgs {
     pub overwrite: bool,
 }
 
-fn open_read_only(path: &Path) -> anyhow::Result<Database> {
+pub(crate) fn open_read_only(path: &Path) -> anyhow::Result<Database> {
     if !path.is_file() {
         bail!("database {} does not exist", path.display());
     }

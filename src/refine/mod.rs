@@ -27,6 +27,7 @@
 //! the cameras of the previous round). [`track`] holds the patch-based refiner.
 pub mod ba;
 pub mod filter;
+pub mod pairs;
 pub mod track;
 
 use serde::Serialize;
