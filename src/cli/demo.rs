@@ -7,37 +7,44 @@
 //! 3. tiepoint: the database gets the same two cameras (SIMPLE_RADIAL, focal
 //!    1.2·max(w, h), principal point at the centre — what `feature_extractor` creates
 //!    without EXIF), then `tiepoint match` (exhaustive pairs, `--max_image_size` = the
-//!    image size), `colmap mapper`, `tiepoint refine`, in `WS/tiepoint/`;
+//!    image size), a first `colmap mapper` pass on the strongest pairs
+//!    ([`STRONG_PASS_OPTIONS`], into `WS/tiepoint/strong/`), `tiepoint prune_pairs`
+//!    against its models (into `WS/tiepoint/pruned.db`), `colmap mapper` on the pruned
+//!    copy, `tiepoint refine`, in `WS/tiepoint/`;
 //! 4. both methods' largest models evaluated against the ground truth (camera centres
 //!    aligned by a similarity, position and rotation errors, cloud-to-cloud distance
 //!    to `gt_surface.ply`), one table on stdout, `WS/report.md`, `WS/matches.png` and
 //!    `WS/cameras_top.png`.
 //!
 //! Decisions: both methods get the same images and the same camera grouping. SIFT's
-//! `mapper` runs with COLMAP's defaults (the baseline). tiepoint's runs with
-//! [`TIEPOINT_MAPPER_OPTIONS`], thresholds for dense sub-pixel matches: a pair of
-//! dense matches needs 100 verified matches to count (SIFT's default is 15, for
-//! pairs of a few hundred matches), an image 60 pose inliers (30) within 4 px (12),
-//! and observations above 2 px (4) are filtered. They were chosen on this scene
-//! (seed 0), with the scene fixed: with COLMAP's defaults, tiepoint's 276 pairs
-//! included about 200 wrong ones with 15–195 verified matches each (repeated facade
-//! structure), and the mapper built one model of 23 images with most poses wrong;
-//! with these options, 23 images with a median position error of 0.12 m. SIFT with
-//! the same options builds no model (its pairs have too few matches). They are not
-//! enough in general: on seed 1 the same options give an aerial-only model and a
-//! street-level one (the wrong pairs, not the thresholds, are the open problem). The
-//! street-level model (2 aerial and 11 ground images) is itself wrong: with its ground
-//! images alone aligned, they are 0.5–21 m off (median 13 m). So merging the two
-//! models cannot help: of the 148 3D–3D correspondences their verified matches give, a
-//! RANSAC similarity keeps 30, and the merged cameras are 12 m off (median). With only
-//! the pairs of 300 or more verified matches (none of them wrong on seed 1) and
-//! COLMAP's defaults otherwise, the mapper builds a right street-level model (11 images,
-//! median 0.31 m) beside the aerial one, but the two share one 3D-3D correspondence:
-//! the aerial-ground pairs have fewer matches than that. Street views 8 m apart see few
-//! of the points their predecessors triangulated (61-442 when registered), so tracks
-//! are short (2.5) and a 60-inlier pose threshold rejects many of them. Giving the
-//! mapper the true focal lengths as priors made it worse (seed 0: 22 images, median
-//! 4.8 m off; seed 1: a 23-image model 10.7 m off). The report
+//! `mapper` runs with COLMAP's defaults (the baseline). tiepoint maps twice.
+//! - Dense matching gives wrong pairs (windows of one facade matched to the next, one
+//!   bay off) a few hundred verified matches: with COLMAP's defaults, tiepoint's 276
+//!   pairs on seed 0 included about 200 wrong ones with 15–195 verified matches each,
+//!   and the mapper built one model of 23 images with most poses wrong.
+//! - First pass, [`STRONG_PASS_OPTIONS`]: only pairs of 300 or more verified matches.
+//!   On seeds 0 and 1 none of those is wrong, and the first-pass models are right.
+//! - `tiepoint prune_pairs` drops the pairs whose verified matches lie more than 4 px
+//!   (median) off the epipolar lines of a first-pass model (seed 1: 54 of the 100
+//!   pairs it could check).
+//! - Second pass on the pruned copy, [`TIEPOINT_MAPPER_OPTIONS`], thresholds for dense
+//!   sub-pixel matches: a pair needs 100 verified matches to count (SIFT's default is
+//!   15, for pairs of a few hundred matches), an image 60 pose inliers (30) within 4 px
+//!   (12), and observations above 2 px (4) are filtered. SIFT with these options
+//!   builds no model (its pairs have too few matches).
+//! - Measured: with the second pass alone, seed 0 gave 23 images (median 0.071 m
+//!   refined) and seed 1 an aerial-only model and a wrong street-level one (13 images,
+//!   19 m off); with both passes, seed 0 gives 23 images (0.054 m, max 0.18 m) and
+//!   seed 1 all 24 in one model (0.058 m, max 0.10 m). On seed 0, g02 stays out: its
+//!   one right pair (g01–g02) lies on a wall no other image matched, so none of those
+//!   matches has a 3D point (render module docs).
+//! - Tried and not kept: merging seed 1's two one-pass models through their 3D–3D
+//!   correspondences (the street-level one was itself wrong), and the true focal
+//!   lengths as priors (seed 0: 22 images, 4.8 m off; seed 1: 10.7 m off). Street
+//!   views 8 m apart see few of the points their predecessors triangulated (61–442
+//!   when registered), so tracks are short (2.5).
+//!
+//! The report
 //! states both runs' options. Wall times are measured per step on this machine, in
 //! this run. An existing non-empty workspace
 //! is refused unless `--overwrite`, which replaces only what the demo writes.
@@ -247,7 +254,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         failure: None,
     };
     eprintln!(
-        "[3/5] tiepoint: match, colmap mapper, refine (log {})",
+        "[3/5] tiepoint: match, colmap mapper (strong pairs), prune_pairs, colmap mapper, refine (log {})",
         tp_log.display()
     );
     let mut match_args = vec![
@@ -263,23 +270,40 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         match_args.push("--weights".into());
         match_args.push(p(w));
     }
-    let mut mapper_args = vec![
+    // A first mapper pass on the strongest pairs only; the pairs its models
+    // contradict are dropped from a copy of the database (`tiepoint prune_pairs`),
+    // and the real pass runs on that copy.
+    let strong_dir = tp_dir.join("strong");
+    std::fs::create_dir_all(&strong_dir)
+        .with_context(|| format!("creating {}", strong_dir.display()))?;
+    let pruned_db = tp_dir.join("pruned.db");
+    let mut strong_args = vec![
         "mapper".to_string(),
         "--database_path".into(),
         p(&tp_db),
         "--image_path".into(),
         p(&images),
         "--output_path".into(),
-        p(&tp_dir.join("sparse")),
+        p(&strong_dir),
     ];
-    for (option, value) in TIEPOINT_MAPPER_OPTIONS {
-        mapper_args.push(option.to_string());
-        mapper_args.push(value.to_string());
+    for (option, value) in STRONG_PASS_OPTIONS {
+        strong_args.push(option.to_string());
+        strong_args.push(value.to_string());
     }
+    let prune_args = vec![
+        "prune_pairs".to_string(),
+        "--database_path".into(),
+        p(&tp_db),
+        "--input_path".into(),
+        p(&strong_dir),
+        "--output_path".into(),
+        p(&pruned_db),
+        "--overwrite".into(),
+    ];
     let mut ok = true;
     for (name, prog, step_args) in [
         ("tiepoint match", &exe, &match_args),
-        ("mapper", &colmap, &mapper_args),
+        ("mapper (strong pairs)", &colmap, &strong_args),
     ] {
         match run_logged(prog, step_args, &tp_log) {
             Ok(s) => {
@@ -291,6 +315,53 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
                 tp_mapper.failure = Some(format!("{name} failed (see {})", tp_log.display()));
                 ok = false;
                 break;
+            }
+        }
+    }
+    // Without a first-pass model there is nothing to check the pairs against.
+    let mut mapper_db = tp_db.clone();
+    if ok && !model_dirs(&strong_dir).is_empty() {
+        match run_logged(&exe, &prune_args, &tp_log) {
+            Ok(s) => {
+                eprintln!("      tiepoint prune_pairs: {s:.1} s");
+                tp_mapper.times.push(("tiepoint prune_pairs", s));
+                mapper_db = pruned_db.clone();
+            }
+            Err(e) => {
+                eprintln!("      tiepoint prune_pairs failed: {e:#}");
+                tp_mapper.failure = Some(format!(
+                    "tiepoint prune_pairs failed (see {})",
+                    tp_log.display()
+                ));
+                ok = false;
+            }
+        }
+    } else if ok {
+        eprintln!("      mapper (strong pairs) built no model: no pairs pruned");
+    }
+    let mut mapper_args = vec![
+        "mapper".to_string(),
+        "--database_path".into(),
+        p(&mapper_db),
+        "--image_path".into(),
+        p(&images),
+        "--output_path".into(),
+        p(&tp_dir.join("sparse")),
+    ];
+    for (option, value) in TIEPOINT_MAPPER_OPTIONS {
+        mapper_args.push(option.to_string());
+        mapper_args.push(value.to_string());
+    }
+    if ok {
+        match run_logged(&colmap, &mapper_args, &tp_log) {
+            Ok(s) => {
+                eprintln!("      mapper: {s:.1} s");
+                tp_mapper.times.push(("mapper", s));
+            }
+            Err(e) => {
+                eprintln!("      mapper failed: {e:#}");
+                tp_mapper.failure = Some(format!("mapper failed (see {})", tp_log.display()));
+                ok = false;
             }
         }
     }
@@ -309,7 +380,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         let refine_args = vec![
             "refine".to_string(),
             "--database_path".into(),
-            p(&tp_db),
+            p(&mapper_db),
             "--image_path".into(),
             p(&images),
             "--input_path".into(),
@@ -436,7 +507,12 @@ fn check_colmap(colmap: &Path) -> anyhow::Result<()> {
     }
 }
 
-/// `colmap mapper` options of tiepoint's run (see the module docs).
+/// Options of the first mapper pass (COLMAP's defaults otherwise): only pairs of 300
+/// or more verified matches. On seeds 0 and 1 none of those is wrong, and the models
+/// built from them are right (median position errors 0.05-0.3 m).
+pub const STRONG_PASS_OPTIONS: [(&str, &str); 1] = [("--Mapper.min_num_matches", "300")];
+
+/// `colmap mapper` options of tiepoint's second pass (see the module docs).
 pub const TIEPOINT_MAPPER_OPTIONS: [(&str, &str); 4] = [
     ("--Mapper.min_num_matches", "100"),
     ("--Mapper.abs_pose_min_num_inliers", "60"),
@@ -513,6 +589,20 @@ fn create_cameras(db_path: &Path, scene: &RenderScene) -> anyhow::Result<()> {
     }
     writer.commit()?;
     Ok(())
+}
+
+/// The sub-folders of `sparse` that hold a readable model.
+fn model_dirs(sparse: &Path) -> Vec<PathBuf> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(sparse)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| p.is_dir() && read_model(p).is_ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    dirs.sort();
+    dirs
 }
 
 /// Counts the mapper's models and evaluates the one with most registered images.
@@ -1025,6 +1115,10 @@ fn report_markdown(
         o.supersampling,
         render_s
     ));
+    let strong_options: Vec<String> = STRONG_PASS_OPTIONS
+        .iter()
+        .map(|(o, v)| format!("{o} {v}"))
+        .collect();
     let mapper_options: Vec<String> = TIEPOINT_MAPPER_OPTIONS
         .iter()
         .map(|(o, v)| format!("{o} {v}"))
@@ -1034,10 +1128,14 @@ fn report_markdown(
          focal prior 1.2·max(w, h)), exhaustive pairs, COLMAP 3.8 `mapper`. \
          SIFT: `colmap feature_extractor` + `exhaustive_matcher` (CPU) + `mapper` with its defaults. \
          tiepoint: `tiepoint match` (XFeat, rotation and scale search, track connection) + \
-         `colmap mapper` with `{}` (thresholds for dense sub-pixel matches; with them SIFT's \
-         matches build no model) + `tiepoint refine`. \
+         a first `colmap mapper` pass with `{}` (the strongest pairs only) + \
+         `tiepoint prune_pairs` (drops the pairs whose verified matches lie more than 4 px, \
+         median, off the epipolar lines of a first-pass model: repeated facade structure) + \
+         `colmap mapper` on the pruned copy with `{}` (thresholds for dense sub-pixel \
+         matches; with them SIFT's matches build no model) + `tiepoint refine`. \
          The largest model of each run is evaluated; camera centres are aligned to the ground \
          truth by a least-squares similarity.\n\n",
+        strong_options.join(" "),
         mapper_options.join(" ")
     ));
     md.push_str(table);
