@@ -3,13 +3,41 @@
 //! whose matches are shuffled is dropped, and nothing the user had is changed.
 mod support;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::Output;
 
 use rusqlite::Connection;
-use support::{path_str, tiepoint, tiepoint_ok};
+use support::{output_text, path_str, tiepoint, tiepoint_ok};
 
 fn synth(dir: &Path) {
     tiepoint_ok(&["synth", "--output_path", path_str(dir), "--database_only"]);
+}
+
+/// A temporary folder with the exact synthetic scene: (folder, database, GT model).
+fn scene() -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let scene = dir.path().join("scene");
+    synth(&scene);
+    (dir, scene.join("database.db"), scene.join("gt"))
+}
+
+/// `tiepoint prune_pairs` of `db` against `model` into `out`, plus `extra` arguments.
+fn prune(db: &Path, model: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "prune_pairs",
+        "--database_path",
+        path_str(db),
+        "--input_path",
+        path_str(model),
+        "--output_path",
+        path_str(out),
+    ];
+    args.extend_from_slice(extra);
+    tiepoint(&args)
+}
+
+fn assert_unchanged(db: &Path, before: &[u8]) {
+    assert_eq!(std::fs::read(db).expect("read db"), before, "input changed");
 }
 
 fn geometry_rows(db: &Path) -> Vec<(i64, i64)> {
@@ -25,21 +53,12 @@ fn geometry_rows(db: &Path) -> Vec<(i64, i64)> {
 
 #[test]
 fn the_ground_truth_model_keeps_every_exact_pair() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let scene = dir.path().join("scene");
-    synth(&scene);
-    let db = scene.join("database.db");
+    let (dir, db, gt) = scene();
     let before = std::fs::read(&db).expect("read db");
     let out = dir.path().join("pruned.db");
-    let text = tiepoint_ok(&[
-        "prune_pairs",
-        "--database_path",
-        path_str(&db),
-        "--input_path",
-        path_str(&scene.join("gt")),
-        "--output_path",
-        path_str(&out),
-    ]);
+    let output = prune(&db, &gt, &out, &[]);
+    let text = output_text(&output);
+    assert!(output.status.success(), "{text}");
     let rows = geometry_rows(&db);
     let checked = rows.iter().filter(|(_, n)| *n > 0).count();
     assert!(checked > 100, "{checked} pairs with matches");
@@ -48,19 +67,12 @@ fn the_ground_truth_model_keeps_every_exact_pair() {
         "{text}"
     );
     assert_eq!(geometry_rows(&out), rows);
-    assert_eq!(
-        std::fs::read(&db).expect("read db"),
-        before,
-        "input changed"
-    );
+    assert_unchanged(&db, &before);
 }
 
 #[test]
 fn a_pair_with_shuffled_matches_is_dropped_and_only_that_one() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let scene = dir.path().join("scene");
-    synth(&scene);
-    let db = scene.join("database.db");
+    let (dir, db, gt) = scene();
     // The pair with most matches gets its image-2 keypoints rotated by 7 places: the
     // same keypoints, each matched to another one's partner.
     let (pair_id, n) = {
@@ -93,16 +105,8 @@ fn a_pair_with_shuffled_matches_is_dropped_and_only_that_one() {
     assert!(n > 50, "largest pair has {n} matches");
     let before = std::fs::read(&db).expect("read db");
     let out = dir.path().join("pruned.db");
-    let output = tiepoint(&[
-        "prune_pairs",
-        "--database_path",
-        path_str(&db),
-        "--input_path",
-        path_str(&scene.join("gt")),
-        "--output_path",
-        path_str(&out),
-    ]);
-    let text = support::output_text(&output);
+    let output = prune(&db, &gt, &out, &[]);
+    let text = output_text(&output);
     assert!(output.status.success(), "{text}");
     assert!(text.contains(", 1 dropped"), "{text}");
     let kept = geometry_rows(&out);
@@ -120,80 +124,43 @@ fn a_pair_with_shuffled_matches_is_dropped_and_only_that_one() {
         )
         .expect("count");
     assert_eq!(raw, 1);
-    assert_eq!(
-        std::fs::read(&db).expect("read db"),
-        before,
-        "input changed"
-    );
+    assert_unchanged(&db, &before);
 }
 
 #[test]
 fn an_existing_output_is_refused_and_the_input_is_never_the_output() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let scene = dir.path().join("scene");
-    synth(&scene);
-    let db = scene.join("database.db");
+    let (dir, db, gt) = scene();
     let out = dir.path().join("pruned.db");
     std::fs::write(&out, b"mine").expect("write");
-    let args = |output: &Path, overwrite: bool| {
-        let mut a = vec![
-            "prune_pairs".to_string(),
-            "--database_path".into(),
-            path_str(&db).into(),
-            "--input_path".into(),
-            path_str(&scene.join("gt")).into(),
-            "--output_path".into(),
-            path_str(output).into(),
-        ];
-        if overwrite {
-            a.push("--overwrite".into());
-        }
-        a
-    };
-    let run = |a: Vec<String>| {
-        let refs: Vec<&str> = a.iter().map(String::as_str).collect();
-        tiepoint(&refs)
-    };
-    let refused = run(args(&out, false));
+    let refused = prune(&db, &gt, &out, &[]);
     assert_eq!(refused.status.code(), Some(2));
     assert!(
-        support::output_text(&refused).contains("--overwrite"),
+        output_text(&refused).contains("--overwrite"),
         "{}",
-        support::output_text(&refused)
+        output_text(&refused)
     );
     assert_eq!(std::fs::read(&out).expect("read"), b"mine");
 
     let before = std::fs::read(&db).expect("read db");
-    let same = run(args(&db, true));
+    let same = prune(&db, &gt, &db, &["--overwrite"]);
     assert_eq!(same.status.code(), Some(2));
     assert!(
-        support::output_text(&same).contains("is the input database"),
+        output_text(&same).contains("is the input database"),
         "{}",
-        support::output_text(&same)
+        output_text(&same)
     );
-    assert_eq!(
-        std::fs::read(&db).expect("read db"),
-        before,
-        "input changed"
-    );
+    assert_unchanged(&db, &before);
 
-    let missing = run(vec![
-        "prune_pairs".into(),
-        "--database_path".into(),
-        path_str(&db).into(),
-        "--input_path".into(),
-        path_str(&dir.path().join("no_model")).into(),
-        "--output_path".into(),
-        path_str(&dir.path().join("other.db")).into(),
-    ]);
+    let missing = prune(
+        &db,
+        &dir.path().join("no_model"),
+        &dir.path().join("other.db"),
+        &[],
+    );
     assert_eq!(missing.status.code(), Some(2));
-    assert!(support::output_text(&missing).contains("no_model"));
+    assert!(output_text(&missing).contains("no_model"));
 
-    let replaced = run(args(&out, true));
-    assert!(
-        replaced.status.success(),
-        "{}",
-        support::output_text(&replaced)
-    );
+    let replaced = prune(&db, &gt, &out, &["--overwrite"]);
+    assert!(replaced.status.success(), "{}", output_text(&replaced));
     assert_eq!(geometry_rows(&out), geometry_rows(&db));
 }
