@@ -136,6 +136,23 @@ struct MethodRun {
 }
 
 impl MethodRun {
+    /// Runs one step (`prog args`, output appended to `log`) and records its wall
+    /// time, or its failure; returns whether it succeeded.
+    fn run_step(&mut self, name: &'static str, prog: &Path, args: &[String], log: &Path) -> bool {
+        match run_logged(prog, args, log) {
+            Ok(s) => {
+                eprintln!("      {name}: {s:.1} s");
+                self.times.push((name, s));
+                true
+            }
+            Err(e) => {
+                eprintln!("      {name} failed: {e:#}");
+                self.failure = Some(format!("{name} failed (see {})", log.display()));
+                false
+            }
+        }
+    }
+
     fn total_time(&self) -> f64 {
         self.times.iter().map(|(_, t)| t).sum()
     }
@@ -211,28 +228,12 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         ),
         (
             "mapper",
-            vec![
-                "mapper".into(),
-                "--database_path".into(),
-                p(&sift_db),
-                "--image_path".into(),
-                p(&images),
-                "--output_path".into(),
-                p(&sift_dir.join("sparse")),
-            ],
+            mapper_args(&sift_db, &images, &sift_dir.join("sparse"), &[]),
         ),
     ];
     for (name, step_args) in &steps {
-        match run_logged(&colmap, step_args, &sift_log) {
-            Ok(s) => {
-                eprintln!("      {name}: {s:.1} s");
-                sift.times.push((name, s));
-            }
-            Err(e) => {
-                eprintln!("      {name} failed: {e:#}");
-                sift.failure = Some(format!("{name} failed (see {})", sift_log.display()));
-                break;
-            }
+        if !sift.run_step(name, &colmap, step_args, &sift_log) {
+            break;
         }
     }
     if sift.failure.is_none() {
@@ -277,19 +278,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(&strong_dir)
         .with_context(|| format!("creating {}", strong_dir.display()))?;
     let pruned_db = tp_dir.join("pruned.db");
-    let mut strong_args = vec![
-        "mapper".to_string(),
-        "--database_path".into(),
-        p(&tp_db),
-        "--image_path".into(),
-        p(&images),
-        "--output_path".into(),
-        p(&strong_dir),
-    ];
-    for (option, value) in STRONG_PASS_OPTIONS {
-        strong_args.push(option.to_string());
-        strong_args.push(value.to_string());
-    }
+    let strong_args = mapper_args(&tp_db, &images, &strong_dir, &STRONG_PASS_OPTIONS);
     let prune_args = vec![
         "prune_pairs".to_string(),
         "--database_path".into(),
@@ -300,71 +289,25 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         p(&pruned_db),
         "--overwrite".into(),
     ];
-    let mut ok = true;
-    for (name, prog, step_args) in [
-        ("tiepoint match", &exe, &match_args),
-        ("mapper (strong pairs)", &colmap, &strong_args),
-    ] {
-        match run_logged(prog, step_args, &tp_log) {
-            Ok(s) => {
-                eprintln!("      {name}: {s:.1} s");
-                tp_mapper.times.push((name, s));
-            }
-            Err(e) => {
-                eprintln!("      {name} failed: {e:#}");
-                tp_mapper.failure = Some(format!("{name} failed (see {})", tp_log.display()));
-                ok = false;
-                break;
-            }
-        }
-    }
+    let mut ok = tp_mapper.run_step("tiepoint match", &exe, &match_args, &tp_log)
+        && tp_mapper.run_step("mapper (strong pairs)", &colmap, &strong_args, &tp_log);
     // Without a first-pass model there is nothing to check the pairs against.
     let mut mapper_db = tp_db.clone();
-    if ok && !model_dirs(&strong_dir).is_empty() {
-        match run_logged(&exe, &prune_args, &tp_log) {
-            Ok(s) => {
-                eprintln!("      tiepoint prune_pairs: {s:.1} s");
-                tp_mapper.times.push(("tiepoint prune_pairs", s));
-                mapper_db = pruned_db.clone();
-            }
-            Err(e) => {
-                eprintln!("      tiepoint prune_pairs failed: {e:#}");
-                tp_mapper.failure = Some(format!(
-                    "tiepoint prune_pairs failed (see {})",
-                    tp_log.display()
-                ));
-                ok = false;
-            }
+    if ok && !super::prune_pairs::model_folders(&strong_dir).is_empty() {
+        ok = tp_mapper.run_step("tiepoint prune_pairs", &exe, &prune_args, &tp_log);
+        if ok {
+            mapper_db = pruned_db.clone();
         }
     } else if ok {
         eprintln!("      mapper (strong pairs) built no model: no pairs pruned");
     }
-    let mut mapper_args = vec![
-        "mapper".to_string(),
-        "--database_path".into(),
-        p(&mapper_db),
-        "--image_path".into(),
-        p(&images),
-        "--output_path".into(),
-        p(&tp_dir.join("sparse")),
-    ];
-    for (option, value) in TIEPOINT_MAPPER_OPTIONS {
-        mapper_args.push(option.to_string());
-        mapper_args.push(value.to_string());
-    }
-    if ok {
-        match run_logged(&colmap, &mapper_args, &tp_log) {
-            Ok(s) => {
-                eprintln!("      mapper: {s:.1} s");
-                tp_mapper.times.push(("mapper", s));
-            }
-            Err(e) => {
-                eprintln!("      mapper failed: {e:#}");
-                tp_mapper.failure = Some(format!("mapper failed (see {})", tp_log.display()));
-                ok = false;
-            }
-        }
-    }
+    let final_args = mapper_args(
+        &mapper_db,
+        &images,
+        &tp_dir.join("sparse"),
+        &TIEPOINT_MAPPER_OPTIONS,
+    );
+    ok = ok && tp_mapper.run_step("mapper", &colmap, &final_args, &tp_log);
     if ok {
         finish_method(&mut tp_mapper, &tp_dir.join("sparse"), &gt, &surface.points);
     }
@@ -459,6 +402,24 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         .with_context(|| format!("writing {}", ws.join("report.md").display()))?;
     eprintln!("done: {}", ws.display());
     Ok(Outcome::Done)
+}
+
+/// `colmap mapper` arguments: database, images, output folder, then `options`.
+fn mapper_args(db: &Path, images: &Path, output: &Path, options: &[(&str, &str)]) -> Vec<String> {
+    let mut args = vec![
+        "mapper".to_string(),
+        "--database_path".into(),
+        p(db),
+        "--image_path".into(),
+        p(images),
+        "--output_path".into(),
+        p(output),
+    ];
+    for (option, value) in options {
+        args.push(option.to_string());
+        args.push(value.to_string());
+    }
+    args
 }
 
 fn p(path: &Path) -> String {
@@ -591,20 +552,6 @@ fn create_cameras(db_path: &Path, scene: &RenderScene) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The sub-folders of `sparse` that hold a readable model.
-fn model_dirs(sparse: &Path) -> Vec<PathBuf> {
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(sparse)
-        .map(|rd| {
-            rd.filter_map(|e| e.ok())
-                .map(|e| e.path())
-                .filter(|p| p.is_dir() && read_model(p).is_ok())
-                .collect()
-        })
-        .unwrap_or_default();
-    dirs.sort();
-    dirs
-}
-
 /// Counts the mapper's models and evaluates the one with most registered images.
 fn finish_method(
     run: &mut MethodRun,
@@ -613,16 +560,7 @@ fn finish_method(
     surface: &[[f64; 3]],
 ) {
     let mut best: Option<(usize, PathBuf)> = None;
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(sparse)
-        .map(|rd| {
-            rd.filter_map(|e| e.ok())
-                .map(|e| e.path())
-                .filter(|p| p.is_dir())
-                .collect()
-        })
-        .unwrap_or_default();
-    dirs.sort();
-    for dir in dirs {
+    for dir in super::prune_pairs::model_folders(sparse) {
         if let Ok(model) = read_model(&dir) {
             run.num_models += 1;
             let n = model.images.len();

@@ -72,25 +72,30 @@ fn is_model(dir: &Path) -> bool {
         .any(|f| dir.join(f).is_file())
 }
 
-/// The models at `path`: the folder itself, or its sub-folders that hold a model.
+/// The model folders at `path`: the folder itself when it holds a model, else its
+/// sub-folders that do (sorted); empty when there are none or `path` is no folder.
+pub fn model_folders(path: &Path) -> Vec<PathBuf> {
+    if is_model(path) {
+        return vec![path.to_path_buf()];
+    }
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(path)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| p.is_dir() && is_model(p))
+                .collect()
+        })
+        .unwrap_or_default();
+    dirs.sort();
+    dirs
+}
+
+/// The models at `path` ([`model_folders`]), read.
 pub fn read_models(path: &Path) -> anyhow::Result<Vec<(PathBuf, Reconstruction)>> {
     if !path.is_dir() {
         bail!("model folder {} does not exist", path.display());
     }
-    let mut dirs = Vec::new();
-    if is_model(path) {
-        dirs.push(path.to_path_buf());
-    } else {
-        for entry in
-            std::fs::read_dir(path).with_context(|| format!("reading {}", path.display()))?
-        {
-            let p = entry?.path();
-            if p.is_dir() && is_model(&p) {
-                dirs.push(p);
-            }
-        }
-        dirs.sort();
-    }
+    let dirs = model_folders(path);
     if dirs.is_empty() {
         bail!(
             "{}: no model (cameras.bin or cameras.txt) in the folder or its sub-folders",
@@ -158,8 +163,13 @@ pub fn prune(args: &PruneArgs) -> anyhow::Result<PruneReport> {
             args.database_path.display()
         )
     })?;
+    // Only registered images' keypoints are looked at.
+    let registered: std::collections::BTreeSet<u32> = models
+        .iter()
+        .flat_map(|(_, rec)| rec.images.keys().copied())
+        .collect();
     let mut keypoints = BTreeMap::new();
-    for &id in names.keys() {
+    for &id in &registered {
         if let Some(k) = input.keypoints(id).with_context(|| {
             format!(
                 "reading keypoints of image {id} of {}",
@@ -211,23 +221,18 @@ pub fn prune(args: &PruneArgs) -> anyhow::Result<PruneReport> {
     {
         let out = Database::open_with(&tmp, &OpenOptions::default())
             .with_context(|| format!("opening the copy {}", tmp.display()))?;
-        let conn = out.conn();
-        conn.execute_batch("BEGIN IMMEDIATE")?;
-        let result = (|| -> rusqlite::Result<()> {
-            let mut stmt = conn.prepare("DELETE FROM two_view_geometries WHERE pair_id = ?1")?;
-            for c in &dropped {
-                let pair_id = image_ids_to_pair_id(c.image_id1, c.image_id2) as i64;
-                stmt.execute([pair_id])?;
+        let pruned = (|| -> rusqlite::Result<()> {
+            // Rolled back on drop unless committed.
+            let tx = out.conn().unchecked_transaction()?;
+            {
+                let mut stmt = tx.prepare("DELETE FROM two_view_geometries WHERE pair_id = ?1")?;
+                for c in &dropped {
+                    stmt.execute([image_ids_to_pair_id(c.image_id1, c.image_id2) as i64])?;
+                }
             }
-            Ok(())
+            tx.commit()
         })();
-        match result {
-            Ok(()) => conn.execute_batch("COMMIT")?,
-            Err(e) => {
-                conn.execute_batch("ROLLBACK").ok();
-                return Err(e).with_context(|| format!("pruning the copy {}", tmp.display()));
-            }
-        }
+        pruned.with_context(|| format!("pruning the copy {}", tmp.display()))?;
     }
     tmp.persist(&args.output_path)
         .with_context(|| format!("writing {}", args.output_path.display()))?;
