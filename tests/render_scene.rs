@@ -11,6 +11,8 @@
 //!   or a pose written wrongly moves the edge by at least 0.5 px; the bound is 0.2 px.
 //! - `same_seed_gives_identical_bytes`: two `tiepoint synth` runs of one seed give the
 //!   same image, model and PLY bytes; another seed gives other images.
+//! - `the_walk_draws_again_a_street_view_two_more_views_do_not_see`: the capture
+//!   check holds on seeds 0–5, and on seed 0 it changes g02 and nothing else.
 //! - `colmap_model_converter_reads_the_gt_model`: `colmap model_converter` converts
 //!   `gt/` to BIN, and the poses read back equal the scene's.
 //!
@@ -55,6 +57,8 @@ fn small_options(seed: u64) -> RenderOptions {
         ground_focal: 124.0,
         surface_spacing: 1.0,
         ground_extent: 20.0,
+        // Two street-level views cannot pass the capture check (two more views).
+        min_supported_share: 0.0,
         ..RenderOptions::default()
     }
 }
@@ -516,4 +520,49 @@ fn street_level_cameras_see_facades_at_about_2_to_4_times_the_aerial_detail() {
     for r in ratios {
         assert!((2.5..=4.5).contains(&r), "aerial/ground GSD ratio {r:.2}");
     }
+}
+
+#[test]
+fn the_walk_draws_again_a_street_view_two_more_views_do_not_see() {
+    // The capture check (render module docs): over seeds 0-5 every street-level view
+    // has at least 10 % of its facade seen well by two more views. On seed 0 without
+    // the check, g02 looks at a wall only g01 sees well (2 %); the check draws g02
+    // again and changes no other camera.
+    for seed in 0..6 {
+        let scene = RenderScene::generate(&RenderOptions {
+            seed,
+            ..RenderOptions::default()
+        })
+        .expect("scene");
+        for (i, cam) in scene.cameras.iter().enumerate() {
+            if cam.aerial {
+                continue;
+            }
+            let share = scene.supported_share(i);
+            eprintln!("seed {seed} {}: {:.0} %", cam.name, 100.0 * share);
+            assert!(share >= 0.10, "seed {seed} {}: {share:.3}", cam.name);
+        }
+    }
+    let unchecked = RenderScene::generate(&RenderOptions {
+        min_supported_share: 0.0,
+        ..RenderOptions::default()
+    })
+    .expect("scene");
+    let checked = RenderScene::generate(&RenderOptions::default()).expect("scene");
+    let g02 = unchecked
+        .cameras
+        .iter()
+        .position(|c| c.name == "ground/g02.png")
+        .expect("g02");
+    assert!(unchecked.supported_share(g02) < 0.05);
+    assert!(checked.supported_share(g02) >= 0.10);
+    for (i, (a, b)) in unchecked.cameras.iter().zip(&checked.cameras).enumerate() {
+        assert_eq!(a.name, b.name);
+        if i == g02 {
+            assert_ne!(a, b, "g02 was not drawn again");
+        } else {
+            assert_eq!(a, b, "{} changed", a.name);
+        }
+    }
+    assert_eq!(unchecked.buildings, checked.buildings);
 }

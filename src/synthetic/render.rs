@@ -20,6 +20,18 @@
 //!   with jittered heading and a slight upward pitch; the far side of the block is
 //!   seen from the air only. Near the outer corners of the buildings the walk passes
 //!   within a few metres of a wall (at least 4.6 m over seeds 0–5), as on a pavement.
+//!   The walk follows the photogrammetric rule that every surface point should be in
+//!   three images: a view of which less than `min_supported_share` (10 %) of the
+//!   facade it sees is seen well by two more views ([`RenderScene::supported_share`]:
+//!   in frame, unoccluded, within 60° of the facade normal, at a ground sampling
+//!   distance within 2x) is drawn again, as a photographer at a corner steps back or
+//!   turns. The check uses the geometry only, no image and no matcher. Each redraw
+//!   has a generator of its own, so nothing else in the scene changes. Over seeds
+//!   0–5 it redraws one view, seed 0's g02 (its share was 2 %, now 15 %; every other
+//!   view of seeds 0–5 has 13 % or more). The old g02 looked at a shop-front wall
+//!   9.2 m away that only g01 saw well, so the scale of its one right pair (g01–g02,
+//!   2,487 verified matches) could not be fixed from the images, and neither method
+//!   registered it.
 //!   With the defaults the ground sampling distance (distance over focal length) on
 //!   the facades near the image centres has a median of about 2 cm for ground images
 //!   (0.8–8 cm) and 7–8 cm for aerial ones: 3.1–4.1x apart (seeds 0–5,
@@ -45,10 +57,9 @@
 //!
 //!   So the scene's GSD gap is wider than the paper's. Closing it helps SIFT (18 and
 //!   22 images against 15 with the defaults) but not tiepoint. Its missing images
-//!   come from wrong pairs (repeated facade structure) and from walls that only two
-//!   street-level views see: on seed 0, g02's one right pair (g01–g02, 2,487 verified
-//!   matches) lies on a wall no other image matched, so none of its matches has a 3D
-//!   point and the scale of that pair cannot be fixed from the images.
+//!   came from wrong pairs (repeated facade structure) and from walls that only two
+//!   street-level views see (the old g02 of seed 0, above). These lens and walk
+//!   experiments ran before the capture check and the two-pass mapping of the demo.
 //! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
 //!   light; the sky is a gradient. 8-bit output with gamma 2.2; images are PNG.
 //! - Everything depends only on the seed and the options; pixels are independent,
@@ -127,6 +138,10 @@ pub struct RenderOptions {
     pub surface_spacing: f64,
     /// Half size of the square of ground sampled into the ground truth surface (m).
     pub ground_extent: f64,
+    /// The walk's capture check: a street-level view of which less than this share of
+    /// the facade it sees is seen well by two more views is drawn again
+    /// ([`RenderScene::supported_share`], module docs); 0 turns the check off.
+    pub min_supported_share: f64,
 }
 
 impl Default for RenderOptions {
@@ -148,6 +163,7 @@ impl Default for RenderOptions {
             ground_focal: 620.0,
             surface_spacing: 0.25,
             ground_extent: 60.0,
+            min_supported_share: 0.10,
         }
     }
 }
@@ -198,6 +214,9 @@ impl RenderOptions {
             if !(v.is_finite() && v > 0.0) {
                 return bad(field, "must be positive");
             }
+        }
+        if !(0.0..=1.0).contains(&self.min_supported_share) {
+            return bad("min_supported_share", "must be in [0, 1]");
         }
         Ok(())
     }
@@ -379,6 +398,40 @@ fn look_rotation(forward: &Vector3<f64>, roll: f64) -> Matrix3<f64> {
     Matrix3::from_rows(&[xr.transpose(), yr.transpose(), z.transpose()])
 }
 
+/// Draws of a street-level view tried before the best one is kept.
+pub const MAX_VIEW_REDRAWS: usize = 50;
+
+/// Street-level view `j` of the walk along the ring road: evenly spaced over
+/// `ground_arc_deg`, jittered along and across the road, looking towards the centre
+/// with jittered heading, a slight upward pitch and a small roll.
+fn ground_view(options: &RenderOptions, j: usize, rng: &mut Rng) -> RenderCamera {
+    let step = options.ground_arc_deg.to_radians() / options.num_ground as f64;
+    let azimuth = step * (j as f64 + 0.5) + rng.range(-0.2, 0.2) * step;
+    let radius = options.ground_ring_radius + rng.range(-1.5, 1.5);
+    let center = Vector3::new(
+        radius * azimuth.cos(),
+        radius * azimuth.sin(),
+        options.ground_camera_height,
+    );
+    let heading = azimuth + std::f64::consts::PI + rng.range(-10.0, 10.0).to_radians();
+    let pitch = rng.range(7.0, 13.0).to_radians();
+    let forward = Vector3::new(
+        heading.cos() * pitch.cos(),
+        heading.sin() * pitch.cos(),
+        pitch.sin(),
+    );
+    let roll = rng.range(-2.0, 2.0).to_radians();
+    let rotation = look_rotation(&forward, roll);
+    RenderCamera {
+        name: format!("ground/g{j:02}.png"),
+        aerial: false,
+        focal: options.ground_focal,
+        width: options.width,
+        height: options.height,
+        cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
+    }
+}
+
 impl RenderScene {
     /// Draws the scene for `options` (deterministic in `options.seed`).
     pub fn generate(options: &RenderOptions) -> Result<RenderScene, RenderError> {
@@ -475,34 +528,9 @@ impl RenderScene {
             });
         }
         for j in 0..options.num_ground {
-            // A walk along the ring road: evenly spaced over `ground_arc_deg`.
-            let step = options.ground_arc_deg.to_radians() / options.num_ground as f64;
-            let azimuth = step * (j as f64 + 0.5) + rng.range(-0.2, 0.2) * step;
-            let radius = options.ground_ring_radius + rng.range(-1.5, 1.5);
-            let center = Vector3::new(
-                radius * azimuth.cos(),
-                radius * azimuth.sin(),
-                options.ground_camera_height,
-            );
-            let heading = azimuth + std::f64::consts::PI + rng.range(-10.0, 10.0).to_radians();
-            let pitch = rng.range(7.0, 13.0).to_radians();
-            let forward = Vector3::new(
-                heading.cos() * pitch.cos(),
-                heading.sin() * pitch.cos(),
-                pitch.sin(),
-            );
-            let roll = rng.range(-2.0, 2.0).to_radians();
-            let rotation = look_rotation(&forward, roll);
-            cameras.push(RenderCamera {
-                name: format!("ground/g{j:02}.png"),
-                aerial: false,
-                focal: options.ground_focal,
-                width: w,
-                height: h,
-                cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
-            });
+            cameras.push(ground_view(options, j, &mut rng));
         }
-        let scene = RenderScene {
+        let mut scene = RenderScene {
             options: options.clone(),
             buildings,
             sun_in_world,
@@ -511,21 +539,133 @@ impl RenderScene {
             texture_seed: rng.next_u64(),
         };
         for cam in &scene.cameras {
-            let c = cam.center_in_world();
-            for (b, building) in scene.buildings.iter().enumerate() {
-                let l = building.to_local(&c);
-                if l.x.abs() < building.half_size[0] + 1.0
-                    && l.y.abs() < building.half_size[1] + 1.0
-                    && l.z < building.height + 1.0
+            if let Some(building) = scene.building_around(cam) {
+                return Err(RenderError::CameraInsideBuilding {
+                    name: cam.name.clone(),
+                    building,
+                });
+            }
+        }
+        scene.redraw_unsupported_street_views();
+        Ok(scene)
+    }
+
+    /// The building whose footprint (grown by 1 m, up to 1 m above its roof) holds
+    /// the camera centre, if any.
+    fn building_around(&self, cam: &RenderCamera) -> Option<usize> {
+        let c = cam.center_in_world();
+        self.buildings.iter().position(|building| {
+            let l = building.to_local(&c);
+            l.x.abs() < building.half_size[0] + 1.0
+                && l.y.abs() < building.half_size[1] + 1.0
+                && l.z < building.height + 1.0
+        })
+    }
+
+    /// The capture check of the walk (see the module docs): a street-level view of
+    /// which less than `min_supported_share` is [well seen](Self::supported_share)
+    /// by two more views is drawn again, from a generator of its own (so no other
+    /// view, texture or building changes), up to [`MAX_VIEW_REDRAWS`] times; the
+    /// draw with the largest share is kept if none reaches it.
+    fn redraw_unsupported_street_views(&mut self) {
+        for index in 0..self.cameras.len() {
+            if self.cameras[index].aerial {
+                continue;
+            }
+            let mut best = (self.supported_share(index), self.cameras[index].clone());
+            let j = index - self.options.num_aerial;
+            for attempt in 0..MAX_VIEW_REDRAWS {
+                if best.0 >= self.options.min_supported_share {
+                    break;
+                }
+                let mut rng = Rng::new(
+                    self.options.seed ^ 0x7A1C_0000_0000 ^ ((j as u64) << 16) ^ attempt as u64,
+                );
+                let candidate = ground_view(&self.options, j, &mut rng);
+                if self.building_around(&candidate).is_some() {
+                    continue;
+                }
+                let previous = std::mem::replace(&mut self.cameras[index], candidate);
+                let share = self.supported_share(index);
+                if share > best.0 {
+                    best = (share, self.cameras[index].clone());
+                }
+                self.cameras[index] = previous;
+            }
+            self.cameras[index] = best.1;
+        }
+    }
+
+    /// Share of the facade seen by view `index` (a 40 x 30 grid of rays over the
+    /// image; rays that hit the ground, a roof or the sky are not counted) that at
+    /// least two other views see well: the point is in their frame and unoccluded,
+    /// their ray to it lies within 60 degrees of the facade normal, and their ground
+    /// sampling distance there (distance over focal length) is within 2x of this
+    /// view's. The condition of a point a mapper can triangulate from two views and
+    /// then use to place the third. 1 for a view that sees no facade.
+    pub fn supported_share(&self, index: usize) -> f64 {
+        let cam = &self.cameras[index];
+        let c = cam.center_in_world();
+        let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+        let max_angle_cos = 60f64.to_radians().cos();
+        let (mut total, mut supported) = (0usize, 0usize);
+        for gy in 0..30 {
+            for gx in 0..40 {
+                let dir = cam.ray_in_world(
+                    (f64::from(gx) + 0.5) / 40.0 * w,
+                    (f64::from(gy) + 0.5) / 30.0 * h,
+                );
+                let Some(hit) = self.cast(&c, &dir) else {
+                    continue;
+                };
+                if !matches!(hit.surface, HitSurface::Facade { .. }) {
+                    continue;
+                }
+                total += 1;
+                let gsd = hit.t / cam.focal;
+                let seen_well = |(j, other): &(usize, &RenderCamera)| {
+                    if *j == index {
+                        return false;
+                    }
+                    let Some([x, y]) = other.project(&hit.point_in_world) else {
+                        return false;
+                    };
+                    if !(x >= 0.0
+                        && y >= 0.0
+                        && x < f64::from(other.width)
+                        && y < f64::from(other.height))
+                    {
+                        return false;
+                    }
+                    let oc = other.center_in_world();
+                    let v = hit.point_in_world - oc;
+                    let dist = v.norm();
+                    let d = v / dist;
+                    let ratio = dist / other.focal / gsd;
+                    (-d).dot(&hit.normal_in_world) >= max_angle_cos
+                        && (0.5..=2.0).contains(&ratio)
+                        && self
+                            .cast(&oc, &d)
+                            .is_some_and(|o| (o.t - dist).abs() < 0.05)
+                };
+                if self
+                    .cameras
+                    .iter()
+                    .enumerate()
+                    .filter(seen_well)
+                    .take(2)
+                    .count()
+                    == 2
                 {
-                    return Err(RenderError::CameraInsideBuilding {
-                        name: cam.name.clone(),
-                        building: b,
-                    });
+                    supported += 1;
                 }
             }
         }
-        Ok(scene)
+        if total == 0 {
+            1.0
+        } else {
+            supported as f64 / total as f64
+        }
     }
 
     /// The nearest surface a ray from `origin` along unit `dir` hits.
