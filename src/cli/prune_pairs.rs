@@ -5,7 +5,12 @@
 //! The input database and model are only read. The copy is written with SQLite's
 //! `VACUUM INTO` (so a database in WAL mode is copied whole), then the contradicted
 //! pairs' `two_view_geometries` rows are deleted in one transaction; their raw
-//! `matches` rows stay. An existing output file is refused unless `--overwrite`.
+//! `matches` rows stay. With `--reverify_max_error PX` a pair whose two images are in
+//! one model and whose verified matches are contradicted or missing gets, in the same
+//! transaction, its raw matches within PX of the model's epipolar lines as verified
+//! matches instead, when at least `--reverify_min_matches` are
+//! ([`crate::refine::pairs::model_consistent_matches`]). An existing output file is
+//! refused unless `--overwrite`.
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -13,10 +18,11 @@ use anyhow::{bail, Context};
 use clap::Args;
 
 use super::Outcome;
+use crate::colmap::database::TwoViewGeometry;
 use crate::colmap::database::{image_ids_to_pair_id, Database, OpenOptions};
 use crate::colmap::model::read_model;
 use crate::colmap::Reconstruction;
-use crate::refine::pairs::{check_pairs, PairCheck};
+use crate::refine::pairs::{check_pairs, model_consistent_matches, PairCheck};
 
 const EXAMPLES: &str = "\
 Examples:
@@ -26,7 +32,11 @@ Examples:
   tiepoint prune_pairs --database_path db.db --input_path strong --output_path pruned.db
   colmap mapper --database_path pruned.db --image_path images --output_path sparse
   tiepoint prune_pairs --database_path db.db --input_path strong/0 --output_path pruned.db \\
-      --max_error 2 --overwrite";
+      --max_error 2 --overwrite
+  # after that pass: re-verify the pairs among its registered images on its poses
+  tiepoint prune_pairs --database_path pruned.db --input_path sparse \\
+      --output_path reverified.db --reverify_max_error 2
+  colmap mapper --database_path reverified.db --image_path images --output_path final";
 
 /// Arguments of `tiepoint prune_pairs`.
 #[derive(Debug, Clone, Args)]
@@ -35,8 +45,10 @@ Examples:
     long_about = "Copy a COLMAP database without the verified pairs a model contradicts: \
 a pair whose two images are registered in the model, and whose verified matches lie \
 off the model's epipolar lines (median symmetric distance above --max_error pixels), \
-was verified on repeated structure. Pairs with an unregistered image are kept. The \
-input database and model are never modified.",
+was verified on repeated structure. Pairs with an unregistered image are kept. With \
+--reverify_max_error, such a pair (or one of two registered images with no verified \
+matches) gets its raw matches near the model's epipolar lines as verified matches \
+instead. The input database and model are never modified.",
     after_help = EXAMPLES
 )]
 pub struct PruneArgs {
@@ -53,9 +65,31 @@ pub struct PruneArgs {
     /// Largest median epipolar distance (pixels) of a pair that is kept.
     #[arg(long = "max_error", visible_alias = "max-error", default_value_t = 4.0)]
     pub max_error: f64,
+    /// Re-verify on the model: a pair whose two images are in one model and whose
+    /// verified matches are contradicted or missing gets its raw matches within this
+    /// many pixels (symmetric epipolar distance) of the model's epipolar lines as its
+    /// verified matches. Off unless given.
+    #[arg(long = "reverify_max_error", visible_alias = "reverify-max-error")]
+    pub reverify_max_error: Option<f64>,
+    /// Fewest raw matches a re-verified pair must keep (else it has none).
+    #[arg(
+        long = "reverify_min_matches",
+        visible_alias = "reverify-min-matches",
+        default_value_t = 15
+    )]
+    pub reverify_min_matches: usize,
     /// Replace an existing output file.
     #[arg(long)]
     pub overwrite: bool,
+}
+
+/// A pair given new verified matches by re-verification.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reverified {
+    pub image_id1: u32,
+    pub image_id2: u32,
+    pub num_raw: usize,
+    pub geometry: TwoViewGeometry,
 }
 
 /// What one run did.
@@ -64,6 +98,7 @@ pub struct PruneReport {
     pub models: usize,
     pub checked: usize,
     pub dropped: Vec<PairCheck>,
+    pub reverified: Vec<Reverified>,
 }
 
 fn is_model(dir: &Path) -> bool {
@@ -117,6 +152,11 @@ pub fn prune(args: &PruneArgs) -> anyhow::Result<PruneReport> {
             "--max_error must be a positive number of pixels, got {}",
             args.max_error
         );
+    }
+    if let Some(e) = args.reverify_max_error {
+        if !(e > 0.0) {
+            bail!("--reverify_max_error must be a positive number of pixels, got {e}");
+        }
     }
     if !args.database_path.is_file() {
         bail!("database {} does not exist", args.database_path.display());
@@ -194,6 +234,43 @@ pub fn prune(args: &PruneArgs) -> anyhow::Result<PruneReport> {
     dropped.sort_by_key(|c| (c.image_id1, c.image_id2));
     dropped.dedup_by_key(|c| (c.image_id1, c.image_id2));
 
+    let mut reverified = Vec::new();
+    if let Some(max_error) = args.reverify_max_error {
+        let dropped_pairs: std::collections::BTreeSet<(u32, u32)> =
+            dropped.iter().map(|c| (c.image_id1, c.image_id2)).collect();
+        let verified: std::collections::BTreeSet<(u32, u32)> = geometries
+            .iter()
+            .filter(|(pair, g)| !g.inlier_matches.is_empty() && !dropped_pairs.contains(pair))
+            .map(|(pair, _)| *pair)
+            .collect();
+        let raw = input
+            .all_matches()
+            .with_context(|| format!("reading matches of {}", args.database_path.display()))?;
+        for ((a, b), matches) in raw {
+            if verified.contains(&(a, b)) || !registered.contains(&a) || !registered.contains(&b) {
+                continue;
+            }
+            let Some((dir, rec)) = models
+                .iter()
+                .find(|(_, rec)| rec.images.contains_key(&a) && rec.images.contains_key(&b))
+            else {
+                continue;
+            };
+            let geometry = model_consistent_matches(rec, a, b, &matches, &keypoints, max_error)
+                .with_context(|| format!("re-verifying pairs on model {}", dir.display()))?;
+            if let Some(geometry) = geometry {
+                if geometry.inlier_matches.len() >= args.reverify_min_matches {
+                    reverified.push(Reverified {
+                        image_id1: a,
+                        image_id2: b,
+                        num_raw: matches.len(),
+                        geometry,
+                    });
+                }
+            }
+        }
+    }
+
     // Copy whole (WAL included) to a temporary file beside the output, prune, rename.
     let parent = args
         .output_path
@@ -219,20 +296,27 @@ pub fn prune(args: &PruneArgs) -> anyhow::Result<PruneReport> {
         })?;
     drop(input);
     {
-        let out = Database::open_with(&tmp, &OpenOptions::default())
+        let mut out = Database::open_with(&tmp, &OpenOptions::default())
             .with_context(|| format!("opening the copy {}", tmp.display()))?;
-        let pruned = (|| -> rusqlite::Result<()> {
+        let written = (|| -> anyhow::Result<()> {
             // Rolled back on drop unless committed.
-            let tx = out.conn().unchecked_transaction()?;
+            let mut writer = out.writer(true)?;
             {
-                let mut stmt = tx.prepare("DELETE FROM two_view_geometries WHERE pair_id = ?1")?;
+                let mut stmt = writer
+                    .database()
+                    .conn()
+                    .prepare("DELETE FROM two_view_geometries WHERE pair_id = ?1")?;
                 for c in &dropped {
                     stmt.execute([image_ids_to_pair_id(c.image_id1, c.image_id2) as i64])?;
                 }
             }
-            tx.commit()
+            for r in &reverified {
+                writer.write_two_view_geometry(r.image_id1, r.image_id2, &r.geometry)?;
+            }
+            writer.commit()?;
+            Ok(())
         })();
-        pruned.with_context(|| format!("pruning the copy {}", tmp.display()))?;
+        written.with_context(|| format!("pruning the copy {}", tmp.display()))?;
     }
     tmp.persist(&args.output_path)
         .with_context(|| format!("writing {}", args.output_path.display()))?;
@@ -245,10 +329,20 @@ pub fn prune(args: &PruneArgs) -> anyhow::Result<PruneReport> {
             c.median_error_px
         );
     }
+    for r in &reverified {
+        eprintln!(
+            "prune_pairs: re-verified {} - {}: {} of {} raw matches on the model's epipolar lines",
+            names.get(&r.image_id1).map_or("?", String::as_str),
+            names.get(&r.image_id2).map_or("?", String::as_str),
+            r.geometry.inlier_matches.len(),
+            r.num_raw
+        );
+    }
     Ok(PruneReport {
         models: models.len(),
         checked,
         dropped,
+        reverified,
     })
 }
 
@@ -261,8 +355,15 @@ fn same_file(a: &Path, b: &Path) -> bool {
 
 pub fn run(args: PruneArgs) -> anyhow::Result<Outcome> {
     let report = prune(&args)?;
+    let reverified = match args.reverify_max_error {
+        Some(e) => format!(
+            ", {} re-verified (raw matches within {e} px)",
+            report.reverified.len()
+        ),
+        None => String::new(),
+    };
     println!(
-        "prune_pairs: {} model(s), {} pairs checked, {} dropped (median epipolar distance above {} px); wrote {}",
+        "prune_pairs: {} model(s), {} pairs checked, {} dropped (median epipolar distance above {} px){reverified}; wrote {}",
         report.models,
         report.checked,
         report.dropped.len(),

@@ -15,6 +15,14 @@
 //! - Pairs with an image that is not in the model, and pairs without verified matches,
 //!   are not judged (kept).
 //!
+//! - Re-verification (optional, [`model_consistent_matches`]): a pair whose two images
+//!   are in the model but whose verified matches are contradicted or missing can get
+//!   new ones instead: its raw matches within a tighter distance of the model's
+//!   epipolar lines (2 px in the demo's third pass). This is COLMAP's guided
+//!   matching done with the model's poses: the right matches of a pair that RANSAC
+//!   verified on repeated structure come back. Matches shifted along an epipolar
+//!   line pass too; the mapper's triangulation in further views filters those.
+//!
 //! Assumed: the model is right. It should come from the strongest pairs only (the
 //! demo's first mapper pass keeps pairs of 300 or more verified matches), since a
 //! wrong model would drop right pairs.
@@ -22,7 +30,9 @@ use std::collections::BTreeMap;
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::colmap::database::{FeatureMatch, Keypoints, TwoViewGeometry};
+use crate::colmap::database::{
+    FeatureMatch, Keypoints, RelativePose, TwoViewConfig, TwoViewGeometry,
+};
 use crate::colmap::Reconstruction;
 use crate::geometry::rigid3::Rigid3;
 
@@ -55,25 +65,22 @@ pub enum PairCheckError {
     },
 }
 
-/// Median symmetric epipolar distance (pixels) of `matches` between images `id1` and
-/// `id2` of `rec`, with the keypoints of each image in `keypoints`. `None` when either
-/// image is not in the model or there are no matches.
-pub fn pair_epipolar_error(
+/// The model's relative pose of images `id1` and `id2` and the symmetric epipolar
+/// distance (pixels) of each of `matches`, in order. `None` when either image is not
+/// in the model or has no keypoints.
+pub fn pair_epipolar_distances(
     rec: &Reconstruction,
     id1: u32,
     id2: u32,
     matches: &[FeatureMatch],
     keypoints: &BTreeMap<u32, Keypoints>,
-) -> Result<Option<f64>, PairCheckError> {
+) -> Result<Option<(Rigid3, Vec<f64>)>, PairCheckError> {
     let (Some(im1), Some(im2)) = (rec.images.get(&id1), rec.images.get(&id2)) else {
         return Ok(None);
     };
     let (Some(k1), Some(k2)) = (keypoints.get(&id1), keypoints.get(&id2)) else {
         return Ok(None);
     };
-    if matches.is_empty() {
-        return Ok(None);
-    }
     let camera = |im: &crate::colmap::Image| {
         rec.cameras
             .get(&im.camera_id)
@@ -116,7 +123,7 @@ pub fn pair_epipolar_error(
             })?;
         Ok::<_, PairCheckError>(Vector3::new(n[0], n[1], 1.0))
     };
-    let mut errors = Vec::with_capacity(matches.len());
+    let mut distances = Vec::with_capacity(matches.len());
     for m in matches {
         let n1 = normalised(c1, k1, id1, m[0])?;
         let n2 = normalised(c2, k2, id2, m[1])?;
@@ -126,10 +133,71 @@ pub fn pair_epipolar_error(
         let d2 = r / l2.x.hypot(l2.y) * f2;
         let d1 = r / l1.x.hypot(l1.y) * f1;
         let d = 0.5 * (d1 + d2);
-        errors.push(if d.is_finite() { d } else { f64::INFINITY });
+        distances.push(if d.is_finite() { d } else { f64::INFINITY });
     }
-    errors.sort_by(|a, b| a.total_cmp(b));
-    Ok(Some(errors[errors.len() / 2]))
+    Ok(Some((rel, distances)))
+}
+
+/// Median symmetric epipolar distance (pixels) of `matches` between images `id1` and
+/// `id2` of `rec`, with the keypoints of each image in `keypoints`. `None` when either
+/// image is not in the model or there are no matches.
+pub fn pair_epipolar_error(
+    rec: &Reconstruction,
+    id1: u32,
+    id2: u32,
+    matches: &[FeatureMatch],
+    keypoints: &BTreeMap<u32, Keypoints>,
+) -> Result<Option<f64>, PairCheckError> {
+    if matches.is_empty() {
+        return Ok(None);
+    }
+    Ok(
+        pair_epipolar_distances(rec, id1, id2, matches, keypoints)?.map(|(_, mut errors)| {
+            errors.sort_by(|a, b| a.total_cmp(b));
+            errors[errors.len() / 2]
+        }),
+    )
+}
+
+/// The matches of `raw` (images `id1`, `id2`) within `max_error` pixels of the
+/// model's epipolar lines, as a calibrated two-view geometry with the model's
+/// relative pose (essential matrix and `cam2_from_cam1`, unit translation).
+/// `None` when either image is not in the model or no match is that close.
+pub fn model_consistent_matches(
+    rec: &Reconstruction,
+    id1: u32,
+    id2: u32,
+    raw: &[FeatureMatch],
+    keypoints: &BTreeMap<u32, Keypoints>,
+    max_error: f64,
+) -> Result<Option<TwoViewGeometry>, PairCheckError> {
+    let Some((rel, distances)) = pair_epipolar_distances(rec, id1, id2, raw, keypoints)? else {
+        return Ok(None);
+    };
+    let inliers: Vec<FeatureMatch> = raw
+        .iter()
+        .zip(&distances)
+        .filter(|(_, d)| **d <= max_error)
+        .map(|(m, _)| *m)
+        .collect();
+    if inliers.is_empty() {
+        return Ok(None);
+    }
+    let t = rel.translation;
+    let norm = t.norm();
+    let unit = if norm > 0.0 { t / norm } else { t };
+    let tx = Matrix3::new(
+        0.0, -unit.z, unit.y, unit.z, 0.0, -unit.x, -unit.y, unit.x, 0.0,
+    );
+    let e = tx * rel.rotation_matrix();
+    let (qvec, _) = rel.to_colmap();
+    let mut geometry = TwoViewGeometry::from_inliers(TwoViewConfig::Calibrated, inliers);
+    geometry.e = Some(std::array::from_fn(|i| e[(i / 3, i % 3)]));
+    geometry.cam2_from_cam1 = Some(RelativePose {
+        qvec,
+        tvec: [unit.x, unit.y, unit.z],
+    });
+    Ok(Some(geometry))
 }
 
 /// Judges every pair of `geometries` whose two images are in `rec`.
