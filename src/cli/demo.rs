@@ -10,14 +10,17 @@
 //!    image size), a first `colmap mapper` pass on the strongest pairs
 //!    ([`STRONG_PASS_OPTIONS`], into `WS/tiepoint/strong/`), `tiepoint prune_pairs`
 //!    against its models (into `WS/tiepoint/pruned.db`), `colmap mapper` on the pruned
-//!    copy, `tiepoint refine`, in `WS/tiepoint/`;
+//!    copy (into `WS/tiepoint/second/`), `tiepoint prune_pairs --reverify_max_error 2`
+//!    against that model (into `WS/tiepoint/reverified.db`), `colmap mapper` on the
+//!    re-verified copy (into `WS/tiepoint/sparse/`), `tiepoint refine`, in
+//!    `WS/tiepoint/`;
 //! 4. both methods' largest models evaluated against the ground truth (camera centres
 //!    aligned by a similarity, position and rotation errors, cloud-to-cloud distance
 //!    to `gt_surface.ply`), one table on stdout, `WS/report.md`, `WS/matches.png` and
 //!    `WS/cameras_top.png`.
 //!
 //! Decisions: both methods get the same images and the same camera grouping. SIFT's
-//! `mapper` runs with COLMAP's defaults (the baseline). tiepoint maps twice.
+//! `mapper` runs with COLMAP's defaults (the baseline). tiepoint maps three times.
 //! - Dense matching gives wrong pairs (windows of one facade matched to the next, one
 //!   bay off) a few hundred verified matches: with COLMAP's defaults, tiepoint's 276
 //!   pairs on seed 0 included about 200 wrong ones with 15–195 verified matches each,
@@ -32,12 +35,27 @@
 //!   15, for pairs of a few hundred matches), an image 60 pose inliers (30) within 4 px
 //!   (12), and observations above 2 px (4) are filtered. SIFT with these options
 //!   builds no model (its pairs have too few matches).
+//! - `tiepoint prune_pairs --reverify_max_error` ([`REVERIFY_MAX_ERROR`], 2 px) on the
+//!   second pass's model: every pair of two of its images that the model contradicts
+//!   (median over 4 px), or that has no verified matches, gets its raw matches within
+//!   2 px of the model's epipolar lines instead (at least 15, else none). On seed 0
+//!   it checked 216 pairs, dropped 138 and re-verified 28 of them (889 matches, 3
+//!   wrong by the ground truth): g00–g07, for example, had been verified on a wrong
+//!   fundamental matrix (125 matches, 11 right) and now has its 102 right ones.
+//! - Third pass on the re-verified copy, [`REVERIFIED_PASS_OPTIONS`]: as the second,
+//!   with COLMAP's default of 30 pose inliers. Every pair among the second pass's
+//!   images now agrees with its model, so only the pairs of images it lacks can still
+//!   be wrong. With 60, seed 0's g02 stays out (its 2D–3D matches: 56 right ones,
+//!   from g00); 50, 40 and 30 give the same 24-image model. The 30 in the second pass
+//!   instead registers all 24 images of seed 0 with g01 wrong (99°): its unchecked
+//!   wrong pairs place it.
 //! - Measured: with the second pass alone, seed 0 gave 23 images (median 0.071 m
 //!   refined) and seed 1 an aerial-only model and a wrong street-level one (13 images,
-//!   19 m off); with both passes, seed 0 gives 23 images (0.054 m, max 0.18 m) and
-//!   seed 1 all 24 in one model (0.058 m, max 0.10 m). On seed 0, g02 stays out: its
-//!   one right pair (g01–g02) lies on a wall no other image matched, so none of those
-//!   matches has a 3D point (render module docs).
+//!   19 m off); with the first two passes, seed 0 gave 23 images (g02 out, 0.058 m)
+//!   and seed 1 all 24 in one model (0.058 m, max 0.10 m); with all three, seed 0
+//!   gives all 24 in one model (0.060 m, max 0.23 m) and seed 1 too (0.061 m, max
+//!   0.11 m; on seed 1 the re-verification checked 245 pairs over the two models,
+//!   dropped 134 and re-verified 30, with 18 of their 1,009 matches wrong).
 //! - Tried and not kept: merging seed 1's two one-pass models through their 3D–3D
 //!   correspondences (the street-level one was itself wrong), and the true focal
 //!   lengths as priors (seed 0: 22 images, 4.8 m off; seed 1: 10.7 m off). Street
@@ -255,7 +273,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         failure: None,
     };
     eprintln!(
-        "[3/5] tiepoint: match, colmap mapper (strong pairs), prune_pairs, colmap mapper, refine (log {})",
+        "[3/5] tiepoint: match, colmap mapper (strong pairs), prune_pairs, colmap mapper, prune_pairs (re-verify), colmap mapper, refine (log {})",
         tp_log.display()
     );
     let mut match_args = vec![
@@ -279,16 +297,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         .with_context(|| format!("creating {}", strong_dir.display()))?;
     let pruned_db = tp_dir.join("pruned.db");
     let strong_args = mapper_args(&tp_db, &images, &strong_dir, &STRONG_PASS_OPTIONS);
-    let prune_args = vec![
-        "prune_pairs".to_string(),
-        "--database_path".into(),
-        p(&tp_db),
-        "--input_path".into(),
-        p(&strong_dir),
-        "--output_path".into(),
-        p(&pruned_db),
-        "--overwrite".into(),
-    ];
+    let prune_args = prune_pairs_args(&tp_db, &strong_dir, &pruned_db, &[]);
     let mut ok = tp_mapper.run_step("tiepoint match", &exe, &match_args, &tp_log)
         && tp_mapper.run_step("mapper (strong pairs)", &colmap, &strong_args, &tp_log);
     // Without a first-pass model there is nothing to check the pairs against.
@@ -301,15 +310,43 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     } else if ok {
         eprintln!("      mapper (strong pairs) built no model: no pairs pruned");
     }
-    let final_args = mapper_args(
-        &mapper_db,
-        &images,
-        &tp_dir.join("sparse"),
-        &TIEPOINT_MAPPER_OPTIONS,
-    );
-    ok = ok && tp_mapper.run_step("mapper", &colmap, &final_args, &tp_log);
+    // The second pass; its model re-verifies the pairs among its images, and the
+    // third pass maps from those.
+    let second_dir = tp_dir.join("second");
+    std::fs::create_dir_all(&second_dir)
+        .with_context(|| format!("creating {}", second_dir.display()))?;
+    let second_args = mapper_args(&mapper_db, &images, &second_dir, &TIEPOINT_MAPPER_OPTIONS);
+    ok = ok && tp_mapper.run_step("mapper", &colmap, &second_args, &tp_log);
+    let mut final_dir = second_dir.clone();
+    if ok && !super::prune_pairs::model_folders(&second_dir).is_empty() {
+        let reverified_db = tp_dir.join("reverified.db");
+        let reverify_args = prune_pairs_args(
+            &mapper_db,
+            &second_dir,
+            &reverified_db,
+            &[("--reverify_max_error", REVERIFY_MAX_ERROR)],
+        );
+        let third_args = mapper_args(
+            &reverified_db,
+            &images,
+            &tp_dir.join("sparse"),
+            &REVERIFIED_PASS_OPTIONS,
+        );
+        ok = tp_mapper.run_step(
+            "tiepoint prune_pairs (re-verify)",
+            &exe,
+            &reverify_args,
+            &tp_log,
+        ) && tp_mapper.run_step("mapper (re-verified)", &colmap, &third_args, &tp_log);
+        if ok {
+            mapper_db = reverified_db;
+            final_dir = tp_dir.join("sparse");
+        }
+    } else if ok {
+        eprintln!("      mapper built no model: no pairs re-verified");
+    }
     if ok {
-        finish_method(&mut tp_mapper, &tp_dir.join("sparse"), &gt, &surface.points);
+        finish_method(&mut tp_mapper, &final_dir, &gt, &surface.points);
     }
     let mut tp_refined = MethodRun {
         label: "tiepoint (refined)",
@@ -422,6 +459,30 @@ fn mapper_args(db: &Path, images: &Path, output: &Path, options: &[(&str, &str)]
     args
 }
 
+/// `tiepoint prune_pairs` of `db` against the models in `models` into `output`.
+fn prune_pairs_args(
+    db: &Path,
+    models: &Path,
+    output: &Path,
+    extra: &[(&str, &str)],
+) -> Vec<String> {
+    let mut args = vec![
+        "prune_pairs".to_string(),
+        "--database_path".into(),
+        p(db),
+        "--input_path".into(),
+        p(models),
+        "--output_path".into(),
+        p(output),
+        "--overwrite".into(),
+    ];
+    for (option, value) in extra {
+        args.push(option.to_string());
+        args.push(value.to_string());
+    }
+    args
+}
+
 fn p(path: &Path) -> String {
     path.display().to_string()
 }
@@ -477,6 +538,20 @@ pub const STRONG_PASS_OPTIONS: [(&str, &str); 1] = [("--Mapper.min_num_matches",
 pub const TIEPOINT_MAPPER_OPTIONS: [(&str, &str); 4] = [
     ("--Mapper.min_num_matches", "100"),
     ("--Mapper.abs_pose_min_num_inliers", "60"),
+    ("--Mapper.abs_pose_max_error", "4"),
+    ("--Mapper.filter_max_reproj_error", "2"),
+];
+
+/// Largest symmetric epipolar distance (pixels) of a raw match kept when the
+/// second-pass model re-verifies a pair (`prune_pairs --reverify_max_error`).
+pub const REVERIFY_MAX_ERROR: &str = "2";
+
+/// `colmap mapper` options of the third pass, on the re-verified copy: as
+/// [`TIEPOINT_MAPPER_OPTIONS`] but with COLMAP's default of 30 pose inliers. Every
+/// pair among the second-pass images now agrees with that model, so the stricter 60
+/// guarded against nothing but the pairs of images the model lacks.
+pub const REVERIFIED_PASS_OPTIONS: [(&str, &str); 3] = [
+    ("--Mapper.min_num_matches", "100"),
     ("--Mapper.abs_pose_max_error", "4"),
     ("--Mapper.filter_max_reproj_error", "2"),
 ];
@@ -1061,6 +1136,10 @@ fn report_markdown(
         .iter()
         .map(|(o, v)| format!("{o} {v}"))
         .collect();
+    let third_options: Vec<String> = REVERIFIED_PASS_OPTIONS
+        .iter()
+        .map(|(o, v)| format!("{o} {v}"))
+        .collect();
     md.push_str(&format!(
         "Both methods: the same images, one camera per folder (aerial, ground; SIMPLE_RADIAL, \
          focal prior 1.2·max(w, h)), exhaustive pairs, COLMAP 3.8 `mapper`. \
@@ -1070,11 +1149,18 @@ fn report_markdown(
          `tiepoint prune_pairs` (drops the pairs whose verified matches lie more than 4 px, \
          median, off the epipolar lines of a first-pass model: repeated facade structure) + \
          `colmap mapper` on the pruned copy with `{}` (thresholds for dense sub-pixel \
-         matches; with them SIFT's matches build no model) + `tiepoint refine`. \
+         matches; with them SIFT's matches build no model) + \
+         `tiepoint prune_pairs --reverify_max_error {}` on that model (the pairs among its \
+         images it contradicts, or that have no verified matches, get their raw matches within \
+         {} px of its epipolar lines instead) + `colmap mapper` on the re-verified copy with \
+         `{}` + `tiepoint refine`. \
          The largest model of each run is evaluated; camera centres are aligned to the ground \
          truth by a least-squares similarity.\n\n",
         strong_options.join(" "),
-        mapper_options.join(" ")
+        mapper_options.join(" "),
+        REVERIFY_MAX_ERROR,
+        REVERIFY_MAX_ERROR,
+        third_options.join(" ")
     ));
     md.push_str(table);
     md.push_str(&format!(
