@@ -55,7 +55,15 @@
 //!   and seed 1 all 24 in one model (0.058 m, max 0.10 m); with all three, seed 0
 //!   gives all 24 in one model (0.060 m, max 0.23 m) and seed 1 too (0.061 m, max
 //!   0.11 m; on seed 1 the re-verification checked 245 pairs over the two models,
-//!   dropped 134 and re-verified 30, with 18 of their 1,009 matches wrong).
+//!   dropped 134 and re-verified 30, with 18 of their 1,009 matches wrong). Seed 2:
+//!   24 images (0.082 m; COLMAP SIFT 13). Seed 3 fails: the second pass places g00
+//!   wrongly (35 m, 83°) from its unchecked wrong pairs (g00 is not in the first-pass
+//!   model), the re-verification then trusts that pose, and the third pass gives 20
+//!   images with g00 still wrong (SIFT: the 10 aerial images). A stricter second pass
+//!   (100 pose inliers, or pairs of 200 matches) keeps 17 right images, but the third
+//!   pass then adds wrong ones (21 images, median 6 m). The sign is there to check:
+//!   g00's strongest pair (g00–g01, 1,982 verified matches, right) contradicts the
+//!   second-pass model.
 //! - Tried and not kept: merging seed 1's two one-pass models through their 3D–3D
 //!   correspondences (the street-level one was itself wrong), and the true focal
 //!   lengths as priors (seed 0: 22 images, 4.8 m off; seed 1: 10.7 m off). Street
