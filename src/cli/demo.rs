@@ -63,7 +63,9 @@
 //!   (100 pose inliers, or pairs of 200 matches) keeps 17 right images, but the third
 //!   pass then adds wrong ones (21 images, median 6 m). The sign is there to check:
 //!   g00's strongest pair (g00–g01, 1,982 verified matches, right) contradicts the
-//!   second-pass model.
+//!   second-pass model. Acting on it as tried so far does not help: keeping only the
+//!   pairs of 300 or more matches of g00 and g01 in the re-verified copy gave a right
+//!   model of 18 images and a wrong one of 21 (median 11.8 m).
 //! - Tried and not kept: merging seed 1's two one-pass models through their 3D–3D
 //!   correspondences (the street-level one was itself wrong), and the true focal
 //!   lengths as priors (seed 0: 22 images, 4.8 m off; seed 1: 10.7 m off). Street
