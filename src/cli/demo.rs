@@ -462,11 +462,23 @@ fn mapper_args(db: &Path, images: &Path, output: &Path, options: &[(&str, &str)]
         "--output_path".into(),
         p(output),
     ];
+    push_options(&mut args, options);
+    args
+}
+
+/// Appends `--option value` for each of `options`.
+fn push_options(args: &mut Vec<String>, options: &[(&str, &str)]) {
     for (option, value) in options {
         args.push(option.to_string());
         args.push(value.to_string());
     }
-    args
+}
+
+/// `options` as they stand on a command line, for the report.
+fn options_text(options: &[(&str, &str)]) -> String {
+    let mut args = Vec::new();
+    push_options(&mut args, options);
+    args.join(" ")
 }
 
 /// `tiepoint prune_pairs` of `db` against the models in `models` into `output`.
@@ -486,10 +498,7 @@ fn prune_pairs_args(
         p(output),
         "--overwrite".into(),
     ];
-    for (option, value) in extra {
-        args.push(option.to_string());
-        args.push(value.to_string());
-    }
+    push_options(&mut args, extra);
     args
 }
 
@@ -1138,39 +1147,26 @@ fn report_markdown(
         o.supersampling,
         render_s
     ));
-    let strong_options: Vec<String> = STRONG_PASS_OPTIONS
-        .iter()
-        .map(|(o, v)| format!("{o} {v}"))
-        .collect();
-    let mapper_options: Vec<String> = TIEPOINT_MAPPER_OPTIONS
-        .iter()
-        .map(|(o, v)| format!("{o} {v}"))
-        .collect();
-    let third_options: Vec<String> = REVERIFIED_PASS_OPTIONS
-        .iter()
-        .map(|(o, v)| format!("{o} {v}"))
-        .collect();
     md.push_str(&format!(
         "Both methods: the same images, one camera per folder (aerial, ground; SIMPLE_RADIAL, \
          focal prior 1.2·max(w, h)), exhaustive pairs, COLMAP 3.8 `mapper`. \
          SIFT: `colmap feature_extractor` + `exhaustive_matcher` (CPU) + `mapper` with its defaults. \
          tiepoint: `tiepoint match` (XFeat, rotation and scale search, track connection) + \
-         a first `colmap mapper` pass with `{}` (the strongest pairs only) + \
+         a first `colmap mapper` pass with `{strong}` (the strongest pairs only) + \
          `tiepoint prune_pairs` (drops the pairs whose verified matches lie more than 4 px, \
          median, off the epipolar lines of a first-pass model: repeated facade structure) + \
-         `colmap mapper` on the pruned copy with `{}` (thresholds for dense sub-pixel \
+         `colmap mapper` on the pruned copy with `{second}` (thresholds for dense sub-pixel \
          matches; with them SIFT's matches build no model) + \
-         `tiepoint prune_pairs --reverify_max_error {}` on that model (the pairs among its \
+         `tiepoint prune_pairs --reverify_max_error {px}` on that model (the pairs among its \
          images it contradicts, or that have no verified matches, get their raw matches within \
-         {} px of its epipolar lines instead) + `colmap mapper` on the re-verified copy with \
-         `{}` + `tiepoint refine`. \
+         {px} px of its epipolar lines instead) + `colmap mapper` on the re-verified copy with \
+         `{third}` + `tiepoint refine`. \
          The largest model of each run is evaluated; camera centres are aligned to the ground \
          truth by a least-squares similarity.\n\n",
-        strong_options.join(" "),
-        mapper_options.join(" "),
-        REVERIFY_MAX_ERROR,
-        REVERIFY_MAX_ERROR,
-        third_options.join(" ")
+        strong = options_text(&STRONG_PASS_OPTIONS),
+        second = options_text(&TIEPOINT_MAPPER_OPTIONS),
+        px = REVERIFY_MAX_ERROR,
+        third = options_text(&REVERIFIED_PASS_OPTIONS),
     ));
     md.push_str(table);
     md.push_str(&format!(

@@ -28,13 +28,15 @@
 //! wrong model would drop right pairs.
 use std::collections::BTreeMap;
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
 use crate::colmap::database::{
     FeatureMatch, Keypoints, RelativePose, TwoViewConfig, TwoViewGeometry,
 };
 use crate::colmap::Reconstruction;
 use crate::geometry::rigid3::Rigid3;
+use crate::geometry::two_view::essential_from_pose;
+use crate::tracks::writer::flat;
 
 /// The verdict on one pair.
 #[derive(Debug, Clone, PartialEq)]
@@ -102,9 +104,7 @@ pub fn pair_epipolar_distances(
     let cam1 = Rigid3::from_colmap(im1.qvec, im1.tvec);
     let cam2 = Rigid3::from_colmap(im2.qvec, im2.tvec);
     let rel = cam2.compose(&cam1.inverse());
-    let t = rel.translation;
-    let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
-    let e = tx * rel.rotation_matrix();
+    let e = essential_from_pose(&rel);
     let normalised = |c: &crate::colmap::Camera, k: &Keypoints, image_id: u32, index: u32| {
         let xy = k
             .xy(index as usize)
@@ -183,20 +183,20 @@ pub fn model_consistent_matches(
     if inliers.is_empty() {
         return Ok(None);
     }
-    let t = rel.translation;
-    let norm = t.norm();
-    let unit = if norm > 0.0 { t / norm } else { t };
-    let tx = Matrix3::new(
-        0.0, -unit.z, unit.y, unit.z, 0.0, -unit.x, -unit.y, unit.x, 0.0,
-    );
-    let e = tx * rel.rotation_matrix();
-    let (qvec, _) = rel.to_colmap();
+    let norm = rel.translation.norm();
+    let unit = Rigid3 {
+        rotation: rel.rotation,
+        translation: if norm > 0.0 {
+            rel.translation / norm
+        } else {
+            rel.translation
+        },
+    };
+    let e = essential_from_pose(&unit);
+    let (qvec, tvec) = unit.to_colmap();
     let mut geometry = TwoViewGeometry::from_inliers(TwoViewConfig::Calibrated, inliers);
-    geometry.e = Some(std::array::from_fn(|i| e[(i / 3, i % 3)]));
-    geometry.cam2_from_cam1 = Some(RelativePose {
-        qvec,
-        tvec: [unit.x, unit.y, unit.z],
-    });
+    geometry.e = Some(flat(&e));
+    geometry.cam2_from_cam1 = Some(RelativePose { qvec, tvec });
     Ok(Some(geometry))
 }
 

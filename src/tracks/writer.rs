@@ -353,7 +353,8 @@ fn check_indices(tracked: &TrackedMatches) -> Result<(), WriterError> {
     Ok(())
 }
 
-fn flat(m: &Matrix3<f64>) -> Mat3 {
+/// `m` as a row-major [`Mat3`], the layout of the database's matrix blobs.
+pub(crate) fn flat(m: &Matrix3<f64>) -> Mat3 {
     [
         m[(0, 0)],
         m[(0, 1)],
