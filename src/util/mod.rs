@@ -1,3 +1,4 @@
 //! Small shared helpers.
 pub mod fs;
+pub mod lru;
 pub mod rng;
