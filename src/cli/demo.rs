@@ -628,7 +628,12 @@ fn create_cameras(db_path: &Path, scene: &RenderScene) -> anyhow::Result<()> {
                     model: CameraModel::SimpleRadial,
                     width: u64::from(cam.width),
                     height: u64::from(cam.height),
-                    params: vec![1.2 * w.max(h), 0.5 * w, 0.5 * h, 0.0],
+                    params: vec![
+                        crate::colmap::default_focal_length(u64::from(cam.width), u64::from(cam.height)),
+                        0.5 * w,
+                        0.5 * h,
+                        0.0,
+                    ],
                     prior_focal_length: false,
                 })?;
                 folder_camera.insert(cam.aerial, id);

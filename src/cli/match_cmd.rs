@@ -374,7 +374,9 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
                 _ => {
                     let exif_focal =
                         crate::matcher::exif::focal_length_prior(&path, size[0], size[1]);
-                    let focal = exif_focal.unwrap_or(1.2 * f64::from(size[0].max(size[1])));
+                    let focal = exif_focal.unwrap_or_else(|| {
+                        crate::colmap::default_focal_length(u64::from(size[0]), u64::from(size[1]))
+                    });
                     let params = model
                         .initialize_params(focal, u64::from(size[0]), u64::from(size[1]))
                         .with_context(|| format!("camera model {}", model.name()))?;

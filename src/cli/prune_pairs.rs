@@ -75,7 +75,7 @@ pub struct PruneArgs {
     #[arg(
         long = "reverify_min_matches",
         visible_alias = "reverify-min-matches",
-        default_value_t = 15
+        default_value_t = crate::colmap::MAPPER_MIN_NUM_MATCHES
     )]
     pub reverify_min_matches: usize,
     /// Replace an existing output file.

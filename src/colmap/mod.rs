@@ -11,3 +11,12 @@ pub mod stats;
 
 pub use camera_models::CameraModel;
 pub use reconstruction::{Camera, Image, Point2D, Point3D, Reconstruction, TrackElement};
+
+/// COLMAP's mapper ignores a pair with fewer verified matches than this
+/// (`--Mapper.min_num_matches`, default 15).
+pub const MAPPER_MIN_NUM_MATCHES: usize = 15;
+
+/// COLMAP's focal length for an image without a prior: 1.2 · max(width, height).
+pub fn default_focal_length(width: u64, height: u64) -> f64 {
+    1.2 * width.max(height) as f64
+}

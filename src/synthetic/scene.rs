@@ -317,7 +317,7 @@ impl Default for SceneOptions {
             pixel_noise_std: 0.0,
             min_track_length: 2,
             max_incidence_deg: 80.0,
-            min_pair_correspondences: 15,
+            min_pair_correspondences: crate::colmap::MAPPER_MIN_NUM_MATCHES,
         }
     }
 }

@@ -20,7 +20,7 @@ use super::{TrackStrategy, TrackedMatches};
 
 /// COLMAP's mapper ignores image pairs with fewer inliers than this
 /// (`min_num_matches`, default 15).
-pub const MAPPER_MIN_INLIERS: usize = 15;
+pub const MAPPER_MIN_INLIERS: usize = crate::colmap::MAPPER_MIN_NUM_MATCHES;
 
 /// Table 6 numbers of one strategy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
