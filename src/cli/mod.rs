@@ -8,7 +8,6 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub mod demo;
-pub mod device;
 pub mod eval;
 pub mod match_cmd;
 pub mod model_convert;

@@ -13,8 +13,10 @@
 //! [`network::xfeat`] (cell `(i, j)` at `desc[(i * w8 + j) * 64 ..]`, raw,
 //! not L2-normalised).
 pub mod coarse;
+pub mod device;
 pub mod exif;
 pub mod fine;
+pub mod job;
 pub mod ledger;
 pub mod network;
 pub mod pairs;

@@ -130,19 +130,21 @@ pub const DEFAULT_IDENTITY_ACCEPT_FRACTION: f64 = 0.1;
 /// Magnification of the image of coarser ground resolution in the scale search.
 pub const SCALE_SEARCH_UPSCALE: u32 = 2;
 
-/// Whether to search the relative scale of the pair (see the module docs).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Whether to search the relative scale of the pair (see the module docs); also
+/// `--scale` (the variant docs are its help).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ScaleMode {
-    /// Also score A and B each magnified twice, match at the best.
+    /// Also try A and B each at twice the size (aerial against ground), match at the best.
     Search,
-    /// Match both at `max_image_size`.
+    /// Match both at --max_image_size.
     None,
 }
 
-/// Whether to search B's in-plane rotation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Whether to search B's in-plane rotation; also `--rotation` (the variant docs are
+/// its help).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum RotationMode {
-    /// Score the eight 45° orientations of B at the scoring size, match at the best.
+    /// Try B at 8 orientations (45° steps) at a coarse size, match at the best.
     Search,
     /// Match the images as they are.
     None,
@@ -202,12 +204,15 @@ pub fn identity_is_clear(mutual_matches: usize, cells: usize, options: &Pipeline
 pub enum PipelineError {
     #[error("image {name}: {source}")]
     Image {
+        /// The image's index in the extractor's list.
+        index: usize,
         name: String,
         #[source]
         source: PreprocessError,
     },
     #[error("image {name}: network: {source}")]
     Network {
+        index: usize,
         name: String,
         #[source]
         source: Box<NetworkError>,
@@ -234,9 +239,15 @@ pub enum PipelineError {
         source: Box<NetworkError>,
     },
     #[error("image {name}: feature cache: {message}")]
-    Cache { name: String, message: String },
+    Cache {
+        index: usize,
+        name: String,
+        message: String,
+    },
     #[error("{what} on {backend}: {source}")]
     Compute {
+        /// The image's index when one image's step failed (else a pair's).
+        image: Option<usize>,
         /// The image or pair and the step, e.g. `image a.png: backbone`.
         what: String,
         backend: String,
@@ -245,6 +256,19 @@ pub enum PipelineError {
     },
     #[error("image index {index} is not in the image list of {count}")]
     NoSuchImage { index: usize, count: usize },
+}
+
+impl PipelineError {
+    /// The index of the one image whose step failed (`None` for a pair's step).
+    pub fn failed_image(&self) -> Option<usize> {
+        match self {
+            PipelineError::Image { index, .. }
+            | PipelineError::Network { index, .. }
+            | PipelineError::Cache { index, .. } => Some(*index),
+            PipelineError::Compute { image, .. } => *image,
+            _ => None,
+        }
+    }
 }
 
 /// A failure of a [`MatchCompute`] backend.
@@ -450,9 +474,9 @@ pub fn compute_features(
     gray: &GrayImage32,
     image_size: u32,
     k: u8,
-    name: &str,
+    (index, name): (usize, &str),
 ) -> Result<ImageFeatures, PipelineError> {
-    compute_features_on(net, None, gray, image_size, 1, k, name)
+    compute_features_on(net, None, gray, image_size, 1, k, (index, name))
 }
 
 /// [`compute_features`] with the backbone on `compute` when given, the network image
@@ -464,10 +488,11 @@ pub fn compute_features_on(
     image_size: u32,
     upscale: u32,
     k: u8,
-    name: &str,
+    (index, name): (usize, &str),
 ) -> Result<ImageFeatures, PipelineError> {
     let prepared =
         prepare_scaled(gray, image_size, upscale, name).map_err(|source| PipelineError::Image {
+            index,
             name: name.to_owned(),
             source,
         })?;
@@ -476,6 +501,7 @@ pub fn compute_features_on(
         Some(c) => c
             .dense_descriptors(&canvas)
             .map_err(|source| PipelineError::Compute {
+                image: Some(index),
                 what: format!("image {name}: backbone"),
                 backend: c.describe(),
                 source,
@@ -484,6 +510,7 @@ pub fn compute_features_on(
             let dense = net
                 .dense_features(&canvas)
                 .map_err(|source| PipelineError::Network {
+                    index,
                     name: name.to_owned(),
                     source: Box::new(source),
                 })?;
@@ -656,6 +683,7 @@ impl<'a> Extractor<'a> {
         let src = self.source(image)?;
         self.bump(|c| c.decodes += 1);
         let img = image::open(&src.path).map_err(|source| PipelineError::Image {
+            index: image,
             name: src.name.clone(),
             source: PreprocessError::Read {
                 path: src.path.clone(),
@@ -734,12 +762,13 @@ impl<'a> Extractor<'a> {
                     image_size,
                     upscale,
                     k,
-                    &src.name,
+                    (image, &src.name),
                 )?;
                 self.bump(|c| c.network_runs += 1);
                 if let Some(cache) = self.cache {
                     if let Err(message) = cache.save(&src, image_size, upscale, k, &f) {
                         return Err(PipelineError::Cache {
+                            index: image,
                             name: src.name.clone(),
                             message,
                         });
@@ -818,6 +847,7 @@ fn coarse(
         return c
             .coarse_matches(&a.desc, &b.desc, options)
             .map_err(|source| PipelineError::Compute {
+                image: None,
                 what: format!("pair {} / {}: coarse matching", names.0, names.1),
                 backend: c.describe(),
                 source,
@@ -947,6 +977,7 @@ pub fn match_pair(
         let head = |x: &[f32], y: &[f32]| {
             c.fine_logits(x, y, n)
                 .map_err(|source| PipelineError::Compute {
+                    image: None,
                     what: format!("pair {name_a} / {name_b}: fine head"),
                     backend: c.describe(),
                     source,

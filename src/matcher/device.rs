@@ -11,11 +11,13 @@
 //!   by either backend (they agree within the tolerances of `tests/gpu_matcher.rs`).
 use std::path::Path;
 
+use thiserror::Error;
+
 use crate::matcher::pipeline::{Extractor, MatchCompute};
 
 /// The user's choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum DeviceArg {
+pub enum Device {
     /// The CPU path.
     Cpu,
     /// A GPU adapter (Vulkan, Metal or DX12; software Vulkan too); an error if none.
@@ -23,6 +25,37 @@ pub enum DeviceArg {
     /// A hardware GPU when one opens, else the CPU.
     #[default]
     Auto,
+}
+
+/// Why a device could not be opened.
+#[derive(Debug, Error)]
+pub enum DeviceError {
+    #[error(
+        "--device gpu: this tiepoint was built without GPU support; build it with \
+         `cargo build --release --features gpu`, or use --device cpu"
+    )]
+    NotBuilt,
+    #[cfg(feature = "gpu")]
+    #[error("--device {wanted}")]
+    Select {
+        wanted: crate::gpu::Device,
+        #[source]
+        source: crate::gpu::GpuError,
+    },
+    #[cfg(feature = "gpu")]
+    #[error("loading the XFeat weights {}", path.display())]
+    Weights {
+        path: std::path::PathBuf,
+        #[source]
+        source: crate::matcher::network::WeightsError,
+    },
+    #[cfg(feature = "gpu")]
+    #[error("uploading the network to {adapter}")]
+    Upload {
+        adapter: String,
+        #[source]
+        source: crate::gpu::GpuError,
+    },
 }
 
 /// The resolved device: `None` runs the CPU path.
@@ -50,36 +83,37 @@ impl Compute {
 
 /// Resolves `device`, loading the GPU's copy of the weights at `weights` when it runs
 /// there; prints the choice on stderr.
-pub fn open(device: DeviceArg, weights: &Path) -> anyhow::Result<Compute> {
+pub fn open(device: Device, weights: &Path) -> Result<Compute, DeviceError> {
     let compute = resolve(device, weights)?;
     eprintln!("device: {}", compute.describe());
     Ok(compute)
 }
 
 #[cfg(feature = "gpu")]
-fn resolve(device: DeviceArg, weights: &Path) -> anyhow::Result<Compute> {
-    use anyhow::Context;
-
-    use crate::gpu::{select, Backend, Device, GpuMatcher};
+fn resolve(device: Device, weights: &Path) -> Result<Compute, DeviceError> {
+    use crate::gpu::{select, Backend, GpuMatcher};
     use crate::matcher::network::StateDict;
 
     let wanted = match device {
-        DeviceArg::Cpu => Device::Cpu,
-        DeviceArg::Gpu => Device::Gpu,
-        DeviceArg::Auto => Device::Auto,
+        Device::Cpu => crate::gpu::Device::Cpu,
+        Device::Gpu => crate::gpu::Device::Gpu,
+        Device::Auto => crate::gpu::Device::Auto,
     };
-    let (backend, note) = select(wanted).with_context(|| format!("--device {wanted}"))?;
+    let (backend, note) =
+        select(wanted).map_err(|source| DeviceError::Select { wanted, source })?;
     if let Some(note) = note {
         eprintln!("{note}");
     }
     match backend {
         Backend::Cpu => Ok(Compute { backend: None }),
         Backend::Gpu(ctx) => {
-            let sd = StateDict::load(weights)
-                .with_context(|| format!("loading the XFeat weights {}", weights.display()))?;
+            let sd = StateDict::load(weights).map_err(|source| DeviceError::Weights {
+                path: weights.to_path_buf(),
+                source,
+            })?;
             let adapter = ctx.adapter().to_string();
             let matcher = GpuMatcher::new(ctx, &sd)
-                .with_context(|| format!("uploading the network to {adapter}"))?;
+                .map_err(|source| DeviceError::Upload { adapter, source })?;
             Ok(Compute {
                 backend: Some(Box::new(matcher)),
             })
@@ -88,16 +122,13 @@ fn resolve(device: DeviceArg, weights: &Path) -> anyhow::Result<Compute> {
 }
 
 #[cfg(not(feature = "gpu"))]
-fn resolve(device: DeviceArg, _weights: &Path) -> anyhow::Result<Compute> {
+fn resolve(device: Device, _weights: &Path) -> Result<Compute, DeviceError> {
     match device {
-        DeviceArg::Gpu => anyhow::bail!(
-            "--device gpu: this tiepoint was built without GPU support; build it with \
-             `cargo build --release --features gpu`, or use --device cpu"
-        ),
-        DeviceArg::Auto => {
+        Device::Gpu => Err(DeviceError::NotBuilt),
+        Device::Auto => {
             eprintln!("built without the gpu feature: running on the CPU");
             Ok(Compute { backend: None })
         }
-        DeviceArg::Cpu => Ok(Compute { backend: None }),
+        Device::Cpu => Ok(Compute { backend: None }),
     }
 }

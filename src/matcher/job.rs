@@ -1,0 +1,798 @@
+//! The match job behind `tiepoint match`: detector-free matches of an image folder
+//! into a COLMAP database.
+//!
+//! Steps: find the images (non-image files skipped); create the database, cameras and
+//! images that are missing (COLMAP's defaults: SIMPLE_RADIAL, the EXIF focal prior of
+//! `matcher::exif` when a JPEG has one, else 1.2·max(w, h); principal point at the
+//! centre, one camera per image unless `single_camera`); choose the pairs; match each
+//! pair not yet in the match store (`matcher::pipeline`, features cached per image so
+//! each image and orientation runs through the network once), with the
+//! full-resolution sub-pixel stage of `matcher::subpixel` unless `SubpixelMode::None`;
+//! then the track strategy and the one writer of `tracks::writer` verify and write
+//! keypoints, matches and two-view geometries in one transaction.
+//!
+//! An image that cannot be read is named on stderr and skipped with its pairs; the
+//! rest is still written and the report says what was skipped. With
+//! `VerifyMode::Colmap` the writer writes keypoints and raw matches only (removing
+//! those pairs' old geometries in the same transaction) and COLMAP's
+//! `matches_importer` verifies the pairs instead.
+//!
+//! Rerunning: pairs in the match store are read, not recomputed (unless `overwrite`).
+//! When nothing was computed and the database already holds every pair's matches, the
+//! database is left as it is. Adding images to a matched database needs no
+//! `overwrite`: keypoints tiepoint wrote (its ledger, `matcher::ledger`) are replaced
+//! in the one transaction; keypoints anybody else wrote stop the run (the database
+//! untouched) unless `overwrite`.
+//!
+//! Progress and summaries go to stderr as the job runs (a progress bar while matching).
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use thiserror::Error;
+
+use crate::colmap::database::{CameraRecord, Database, DatabaseError, ImageRecord};
+use crate::colmap::camera_models::CameraModelError;
+use crate::colmap::CameraModel;
+use crate::matcher::device::{self, Device, DeviceError};
+use crate::matcher::ledger::{Ledger, LedgerError};
+use crate::matcher::network::xfeat::XFeat;
+use crate::matcher::network::NetworkError;
+use crate::matcher::pairs::{make_pairs, PairImage, PairList, PairSpec, PairsError};
+use crate::matcher::pipeline::{
+    default_scoring_size, match_pair, Extractor, ImageSource, PairResult, PipelineError,
+    PipelineOptions, RotationMode, ScaleMode,
+};
+use crate::matcher::store::{weights_hash, write_atomically, MatchStore, StoreError};
+use crate::matcher::subpixel::{
+    refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions, SubpixelStats,
+};
+use crate::matcher::weights_path::{resolve_weights, WeightsPathError};
+use crate::refine::track::GrayImage;
+use crate::tracks::encoding::EncodingError;
+use crate::tracks::writer::{write_raw_matches, WriterError};
+use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
+use crate::tracks::{TrackStats, TrackStrategy, TracksError, VerifyOptions};
+use crate::util::image_files::find_images;
+use crate::util::lru::Lru;
+
+/// Geometric verification of the matches written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum VerifyMode {
+    /// tiepoint's RANSAC on the fundamental matrix at 1.0 px.
+    Own,
+    /// Raw matches, then `colmap matches_importer` verifies them.
+    Colmap,
+}
+
+/// The full-resolution sub-pixel stage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SubpixelMode {
+    /// Move each match's non-anchored point by patch matching on the original images.
+    Patch,
+    /// Keep the fine head's points.
+    None,
+}
+
+/// Everything `tiepoint match` is asked to do.
+#[derive(Debug, Clone)]
+pub struct MatchJobOptions {
+    /// COLMAP database; created when absent.
+    pub database_path: PathBuf,
+    /// Folder of images (searched recursively; names are paths relative to it).
+    pub image_path: PathBuf,
+    /// Which pairs to match.
+    pub pairs: PairSpec,
+    /// Longest side of the network input (never upscaled), at least 32.
+    pub max_image_size: u32,
+    /// Camera model of cameras created.
+    pub camera_model: CameraModel,
+    /// One camera shared by all images created (they must have one size).
+    pub single_camera: bool,
+    pub tracks: TrackStrategy,
+    pub verify: VerifyMode,
+    pub rotation: RotationMode,
+    pub scale: ScaleMode,
+    /// Longest side of the rotation search's images (default 256, at most
+    /// `max_image_size`).
+    pub rotation_scoring_size: Option<u32>,
+    /// See [`PipelineOptions::identity_accept_fraction`]; at least 0.
+    pub rotation_accept_fraction: f64,
+    pub subpixel: SubpixelMode,
+    /// XFeat weights (else $TIEPOINT_WEIGHTS, else $TIEPOINT_CACHE/xfeat.pt).
+    pub weights: Option<PathBuf>,
+    /// Match store folder (default `<database_path>.tiepoint`).
+    pub cache_path: Option<PathBuf>,
+    /// Recompute pairs in the match store and replace rows in the database.
+    pub overwrite: bool,
+    pub device: Device,
+    /// The colmap binary for `VerifyMode::Colmap`.
+    pub colmap_path: PathBuf,
+    /// Where the track statistics are written as JSON.
+    pub stats_path: Option<PathBuf>,
+}
+
+/// What the job did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MatchJobReport {
+    /// Each input skipped, as named on stderr (images, and pairs the pair list could
+    /// not use).
+    pub skipped: Vec<String>,
+    /// Pairs matched now.
+    pub computed: usize,
+    /// Pairs read from the match store.
+    pub reused: usize,
+    /// Whether the database was written (false when it already held every pair).
+    pub written: bool,
+}
+
+impl MatchJobReport {
+    /// True when some input was skipped.
+    pub fn partial(&self) -> bool {
+        !self.skipped.is_empty()
+    }
+
+    fn skip(&mut self, what: String) {
+        eprintln!("{what}");
+        self.skipped.push(what);
+    }
+}
+
+/// Why the match job stopped; every variant names what failed.
+#[derive(Debug, Error)]
+pub enum MatchJobError {
+    #[error("{name} must be {expected}")]
+    InvalidOption {
+        name: &'static str,
+        value: String,
+        expected: &'static str,
+    },
+    #[error(transparent)]
+    WeightsPath(#[from] WeightsPathError),
+    #[error("loading the XFeat weights {}", path.display())]
+    LoadWeights {
+        path: PathBuf,
+        #[source]
+        source: NetworkError,
+    },
+    #[error(transparent)]
+    Device(#[from] DeviceError),
+    #[error("--image_path {} is not a folder", path.display())]
+    NotAFolder { path: PathBuf },
+    #[error("no image files in {}", path.display())]
+    NoImages { path: PathBuf },
+    #[error("{0}")]
+    FindImages(#[source] Box<dyn std::error::Error + Send + Sync>),
+    #[error(transparent)]
+    Database(#[from] DatabaseError),
+    #[error(transparent)]
+    Ledger(#[from] LedgerError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Pairs(#[from] PairsError),
+    #[error(transparent)]
+    Tracks(#[from] TracksError),
+    #[error("image {name}: its camera {camera_id} is missing")]
+    MissingCamera { name: String, camera_id: u32 },
+    #[error("camera model {model}")]
+    CameraModel {
+        model: &'static str,
+        #[source]
+        source: CameraModelError,
+    },
+    #[error("writing {}", path.display())]
+    WritePair {
+        path: PathBuf,
+        #[source]
+        source: EncodingError,
+    },
+    #[error("writing {}", path.display())]
+    WriteDatabase {
+        path: PathBuf,
+        #[source]
+        source: WriterError,
+    },
+    #[error("writing --stats_path {}", path.display())]
+    WriteStats {
+        path: PathBuf,
+        #[source]
+        source: StoreError,
+    },
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error("running {}", path.display())]
+    RunColmap {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("colmap matches_importer failed ({status})")]
+    ColmapFailed { status: std::process::ExitStatus },
+}
+
+impl MatchJobOptions {
+    /// Checks the options that need no file (as COLMAP's `Options::Check`).
+    pub fn check(&self) -> Result<(), MatchJobError> {
+        if self.max_image_size < 32 {
+            return Err(MatchJobError::InvalidOption {
+                name: "--max_image_size",
+                value: self.max_image_size.to_string(),
+                expected: "at least 32",
+            });
+        }
+        if !(self.rotation_accept_fraction >= 0.0) {
+            return Err(MatchJobError::InvalidOption {
+                name: "--rotation_accept_fraction",
+                value: self.rotation_accept_fraction.to_string(),
+                expected: "a number at least 0",
+            });
+        }
+        Ok(())
+    }
+
+    /// The per-pair pipeline's options.
+    pub fn pipeline_options(&self) -> PipelineOptions {
+        let mut options = PipelineOptions::with_max_image_size(self.max_image_size);
+        options.rotation = self.rotation;
+        options.scale = self.scale;
+        options.scoring_image_size = self
+            .rotation_scoring_size
+            .unwrap_or_else(|| default_scoring_size(self.max_image_size))
+            .min(self.max_image_size);
+        options.identity_accept_fraction = self.rotation_accept_fraction;
+        options
+    }
+
+    fn subpixel_options(&self) -> Option<SubpixelOptions> {
+        match self.subpixel {
+            SubpixelMode::Patch => Some(SubpixelOptions::default()),
+            SubpixelMode::None => None,
+        }
+    }
+}
+
+/// One image in the database, as the job matches it.
+struct Registered {
+    name: String,
+    image_id: u32,
+    size: [u32; 2],
+}
+
+/// Runs `tiepoint match` (see the module docs).
+pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJobError> {
+    let started = Instant::now();
+    options.check()?;
+    let weights = resolve_weights(options.weights.as_deref())?;
+    let net = XFeat::load(&weights).map_err(|source| MatchJobError::LoadWeights {
+        path: weights.clone(),
+        source,
+    })?;
+    let hash = weights_hash(&weights)?;
+    let device = device::open(options.device, &weights)?;
+    if !options.image_path.is_dir() {
+        return Err(MatchJobError::NotAFolder {
+            path: options.image_path.clone(),
+        });
+    }
+    let names =
+        find_images(&options.image_path).map_err(|e| MatchJobError::FindImages(e.into()))?;
+    if names.is_empty() {
+        return Err(MatchJobError::NoImages {
+            path: options.image_path.clone(),
+        });
+    }
+    let mut report = MatchJobReport::default();
+
+    let mut db = Database::open_or_create(&options.database_path)?;
+    let store_root = options
+        .cache_path
+        .clone()
+        .unwrap_or_else(|| MatchStore::default_root(&options.database_path));
+    Ledger::open(&store_root)?.check_names(&db, &names, options.overwrite)?;
+    // Images the database holds whose files are not in the folder are named.
+    for image in db.images()? {
+        if names.binary_search(&image.name).is_err() {
+            report.skip(format!(
+                "skipped image {}: in the database but not in {}",
+                image.name,
+                options.image_path.display()
+            ));
+        }
+    }
+    let registered = register_images(&mut db, &names, options, &mut report)?;
+    let pair_list = make_pair_list(&db, &registered, &options.pairs, &mut report)?;
+
+    let store = MatchStore::open(&store_root, hash)?;
+    let sources: Vec<ImageSource> = registered
+        .iter()
+        .map(|r| ImageSource {
+            name: r.name.clone(),
+            path: options.image_path.join(&r.name),
+        })
+        .collect();
+    let extractor = device.attach(Extractor::new(&net, sources, Some(&store)));
+    let matcher = PairMatcher {
+        extractor: &extractor,
+        store: &store,
+        registered: &registered,
+        options: options.pipeline_options(),
+        subpixel: options.subpixel_options(),
+        overwrite: options.overwrite,
+    };
+    let all_pairs = matcher.match_all(&pair_list.pairs, started, &mut report)?;
+    write_pairs(
+        &mut db,
+        &store,
+        &all_pairs,
+        &registered,
+        options,
+        &mut report,
+    )?;
+    eprintln!("done in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(report)
+}
+
+/// Adds the cameras and images of `names` the database lacks; returns the images
+/// that can be matched (the others are skipped and named).
+fn register_images(
+    db: &mut Database,
+    names: &[String],
+    options: &MatchJobOptions,
+    report: &mut MatchJobReport,
+) -> Result<Vec<Registered>, MatchJobError> {
+    let model = options.camera_model;
+    let mut registered: Vec<Registered> = Vec::new();
+    let mut shared_camera: Option<(u32, [u32; 2])> = None;
+    let mut writer = db.writer(false)?;
+    for name in names {
+        let path = options.image_path.join(name);
+        let size = match image::image_dimensions(&path) {
+            Ok((w, h)) => [w, h],
+            Err(e) => {
+                report.skip(format!("skipped image {name}: cannot read it: {e}"));
+                continue;
+            }
+        };
+        if let Some(existing) = writer.database().image_by_name(name)? {
+            let camera = writer
+                .database()
+                .camera(existing.camera_id)?
+                .ok_or_else(|| MatchJobError::MissingCamera {
+                    name: name.clone(),
+                    camera_id: existing.camera_id,
+                })?;
+            if [camera.width, camera.height] != [u64::from(size[0]), u64::from(size[1])] {
+                report.skip(format!(
+                    "skipped image {name}: it is {}x{} px but its camera {} is {}x{}",
+                    size[0], size[1], camera.camera_id, camera.width, camera.height
+                ));
+                continue;
+            }
+            registered.push(Registered {
+                name: name.clone(),
+                image_id: existing.image_id,
+                size,
+            });
+            continue;
+        }
+        let camera_id = match shared_camera {
+            Some((id, shared_size)) if options.single_camera => {
+                if shared_size != size {
+                    report.skip(format!(
+                        "skipped image {name}: --single_camera, but it is {}x{} px and the camera is {}x{}",
+                        size[0], size[1], shared_size[0], shared_size[1]
+                    ));
+                    continue;
+                }
+                id
+            }
+            _ => {
+                let exif_focal = crate::matcher::exif::focal_length_prior(&path, size[0], size[1]);
+                let focal = exif_focal.unwrap_or_else(|| {
+                    crate::colmap::default_focal_length(u64::from(size[0]), u64::from(size[1]))
+                });
+                let params = model
+                    .initialize_params(focal, u64::from(size[0]), u64::from(size[1]))
+                    .map_err(|source| MatchJobError::CameraModel {
+                        model: model.name(),
+                        source,
+                    })?;
+                let id = writer.add_camera(&CameraRecord {
+                    camera_id: 0,
+                    model,
+                    width: u64::from(size[0]),
+                    height: u64::from(size[1]),
+                    params,
+                    prior_focal_length: exif_focal.is_some(),
+                })?;
+                if options.single_camera {
+                    shared_camera = Some((id, size));
+                }
+                id
+            }
+        };
+        let (image_id, _) = writer.add_image(&ImageRecord {
+            image_id: 0,
+            name: name.clone(),
+            camera_id,
+            priors: None,
+        })?;
+        registered.push(Registered {
+            name: name.clone(),
+            image_id,
+            size,
+        });
+    }
+    writer.commit()?;
+    Ok(registered)
+}
+
+/// The pairs to match among `registered` (with their position priors for `spatial`).
+fn make_pair_list(
+    db: &Database,
+    registered: &[Registered],
+    spec: &PairSpec,
+    report: &mut MatchJobReport,
+) -> Result<PairList, MatchJobError> {
+    let mut pair_images = Vec::with_capacity(registered.len());
+    for r in registered {
+        let position = db
+            .image(r.image_id)?
+            .and_then(|im| im.priors)
+            .map(|p| p.tvec)
+            .filter(|t| t.iter().all(|v| v.is_finite()));
+        pair_images.push(PairImage {
+            name: r.name.clone(),
+            position,
+        });
+    }
+    let pair_list = make_pairs(spec, &pair_images)?;
+    for notice in &pair_list.notices {
+        report.skip(notice.clone());
+    }
+    Ok(pair_list)
+}
+
+/// The settings a stored pair depends on.
+fn pair_settings(options: &PipelineOptions, subpixel: Option<&SubpixelOptions>) -> String {
+    let mut s = format!(
+        "size={} scoring={} accept={} rotation={:?} coarse={:?} fine={:?}",
+        options.max_image_size,
+        options.scoring_image_size,
+        options.identity_accept_fraction,
+        options.rotation,
+        options.coarse,
+        options.fine
+    );
+    // Pairs stored before the stage existed keep their names without it.
+    if let Some(sp) = subpixel {
+        s.push_str(&format!(" subpixel={sp:?}"));
+    }
+    // Likewise pairs stored before the scale search (which matched as `None` does).
+    if options.scale == ScaleMode::Search {
+        s.push_str(" scale=search");
+    }
+    s
+}
+
+/// Matches the pairs of a job, reading those the match store holds.
+struct PairMatcher<'a> {
+    extractor: &'a Extractor<'a>,
+    store: &'a MatchStore,
+    registered: &'a [Registered],
+    options: PipelineOptions,
+    subpixel: Option<SubpixelOptions>,
+    overwrite: bool,
+}
+
+/// Totals of the sub-pixel stage: matches, moved, sum of the moves in pixels.
+#[derive(Default)]
+struct SubpixelTotals(usize, usize, f64);
+
+impl PairMatcher<'_> {
+    /// Every pair's matches (stored or computed now), in the order of `pairs`; the
+    /// pairs of an image that fails are skipped and the image named.
+    fn match_all(
+        &self,
+        pairs: &[(usize, usize)],
+        started: Instant,
+        report: &mut MatchJobReport,
+    ) -> Result<Vec<PairMatches>, MatchJobError> {
+        let settings = pair_settings(&self.options, self.subpixel.as_ref());
+        // Decoded full-resolution images for the sub-pixel stage, a few at a time.
+        let mut full_res: Lru<usize, Arc<GrayImage>> = Lru::with_capacity(6);
+        let mut totals = SubpixelTotals::default();
+        let progress = ProgressBar::new(pairs.len() as u64);
+        progress.set_style(
+            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} pairs, {elapsed} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        progress.set_prefix("match");
+        let mut failed_images: BTreeMap<usize, String> = BTreeMap::new();
+        let mut all_pairs: Vec<PairMatches> = Vec::with_capacity(pairs.len());
+        for &(i, j) in pairs {
+            progress.inc(1);
+            if failed_images.contains_key(&i) || failed_images.contains_key(&j) {
+                continue;
+            }
+            let (ri, rj) = (&self.registered[i], &self.registered[j]);
+            let path = self.store.pair_path(&ri.name, &rj.name, &settings);
+            if let Some(stored) = self.stored_pair(&path, ri, rj, &progress) {
+                all_pairs.push(stored);
+                report.reused += 1;
+                continue;
+            }
+            progress.set_message(format!("{} / {}", ri.name, rj.name));
+            let (result, subpixel_stats) = match self.match_one(i, j, &mut full_res) {
+                Ok(r) => r,
+                Err(e) => {
+                    // Name the image that failed; skip its other pairs.
+                    let msg = format!("{e:#}");
+                    let bad = e.failed_image().filter(|&k| k == j).unwrap_or(i);
+                    let line = format!("skipped image {}: {}", self.registered[bad].name, msg);
+                    progress.suspend(|| eprintln!("{line}"));
+                    report.skipped.push(line);
+                    failed_images.insert(bad, msg);
+                    continue;
+                }
+            };
+            let pair = self.save_pair(&path, ri, rj, result, subpixel_stats.as_ref())?;
+            if let Some(st) = &subpixel_stats {
+                totals.0 += st.matches;
+                totals.1 += st.moved;
+                totals.2 += st.mean_move_px * st.moved as f64;
+            }
+            all_pairs.push(pair);
+            report.computed += 1;
+        }
+        progress.finish_and_clear();
+        let counts = self.extractor.counts();
+        eprintln!(
+            "matched {} pairs, {} from the match store {}; {} network runs, {} feature maps from the store ({:.1} s)",
+            report.computed,
+            report.reused,
+            self.store.root().display(),
+            counts.network_runs,
+            counts.cache_loads,
+            started.elapsed().as_secs_f64()
+        );
+        if totals.0 > 0 {
+            eprintln!(
+                "sub-pixel stage: {} of {} matches moved on the original images (mean move {:.2} px)",
+                totals.1,
+                totals.0,
+                totals.2 / totals.1.max(1) as f64
+            );
+        }
+        Ok(all_pairs)
+    }
+
+    /// The pair as the match store holds it, unless `overwrite` or it is stale.
+    fn stored_pair(
+        &self,
+        path: &Path,
+        ri: &Registered,
+        rj: &Registered,
+        progress: &ProgressBar,
+    ) -> Option<PairMatches> {
+        if self.overwrite || !path.exists() {
+            return None;
+        }
+        match read_pair_file(path) {
+            Ok(mut stored) if stored.size1 == ri.size && stored.size2 == rj.size => {
+                stored.image_id1 = ri.image_id;
+                stored.image_id2 = rj.image_id;
+                Some(stored)
+            }
+            Ok(_) => None,
+            Err(e) => {
+                progress.suspend(|| eprintln!("recomputing: {e}"));
+                None
+            }
+        }
+    }
+
+    /// Matches images `i` and `j`, then the sub-pixel stage when asked.
+    fn match_one(
+        &self,
+        i: usize,
+        j: usize,
+        full_res: &mut Lru<usize, Arc<GrayImage>>,
+    ) -> Result<(PairResult, Option<SubpixelStats>), PipelineError> {
+        let mut r = match_pair(self.extractor, i, j, &self.options)?;
+        let Some(sp) = &self.subpixel else {
+            return Ok((r, None));
+        };
+        let mut full = |index: usize| {
+            full_res.get_or_try_insert(
+                index,
+                |_| 1,
+                || Ok(Arc::new(to_gray8(&self.extractor.decode(index)?))),
+            )
+        };
+        let image_a = full(i)?;
+        let image_b = full(j)?;
+        let stats = refine_pair_subpixel(
+            PairPoints {
+                points_a: &mut r.points_a,
+                points_b: &mut r.points_b,
+                anchor_a: &r.anchor_a,
+                ratio_a: r.ratio_a,
+                ratio_b: r.ratio_b,
+            },
+            &image_a,
+            &image_b,
+            sp,
+        );
+        Ok((r, Some(stats)))
+    }
+
+    /// Writes a computed pair into the match store (its record, then its matches).
+    fn save_pair(
+        &self,
+        path: &Path,
+        ri: &Registered,
+        rj: &Registered,
+        result: PairResult,
+        subpixel_stats: Option<&SubpixelStats>,
+    ) -> Result<PairMatches, MatchJobError> {
+        let pair = PairMatches {
+            image_id1: ri.image_id,
+            image_id2: rj.image_id,
+            size1: ri.size,
+            size2: rj.size,
+            points1: result.points_a,
+            points2: result.points_b,
+            confidence: result.confidence,
+        };
+        let info = serde_json::json!({
+            "image1": ri.name,
+            "image2": rj.name,
+            "rotation_of_image2_deg": f64::from(result.rotation_k) * 45.0,
+            "orientation_scores": result.orientation_scores,
+            "upscale_image1": result.upscale_a,
+            "upscale_image2": result.upscale_b,
+            "scale_scores": result.scale_scores,
+            "identity_accepted": result.identity_accepted,
+            "identity_coarse_matches": result.identity_coarse_matches,
+            "coarse_matches": result.coarse_matches,
+            "matches": pair.len(),
+            "subpixel": subpixel_stats,
+        });
+        write_atomically(
+            &MatchStore::pair_info_path(path),
+            info.to_string().as_bytes(),
+        )?;
+        write_pair_file(path, &pair, true).map_err(|source| MatchJobError::WritePair {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(pair)
+    }
+}
+
+/// Applies the track strategy and writes keypoints and matches (verified by tiepoint,
+/// or raw ones COLMAP then verifies) in one transaction.
+fn write_pairs(
+    db: &mut Database,
+    store: &MatchStore,
+    all_pairs: &[PairMatches],
+    registered: &[Registered],
+    options: &MatchJobOptions,
+    report: &mut MatchJobReport,
+) -> Result<(), MatchJobError> {
+    let already_written = report.computed == 0 && {
+        let mut all = true;
+        for p in all_pairs {
+            if db.matches(p.image_id1, p.image_id2)?.is_none() {
+                all = false;
+                break;
+            }
+        }
+        all
+    };
+    if already_written && !options.overwrite {
+        eprintln!(
+            "every pair is already in {}: nothing written",
+            options.database_path.display()
+        );
+        return Ok(());
+    }
+    report.written = true;
+    let tracks_started = Instant::now();
+    let tracked = apply(options.tracks, all_pairs)?;
+    let tracks_s = tracks_started.elapsed().as_secs_f64();
+    // Keypoints tiepoint wrote earlier may be replaced (images added), others not.
+    let names: BTreeMap<u32, String> = registered
+        .iter()
+        .map(|r| (r.image_id, r.name.clone()))
+        .collect();
+    let mut ledger = Ledger::open(store.root())?;
+    let replace = ledger.before_write(db, &names, &tracked.keypoints, options.overwrite)?;
+    let write_error = |source| MatchJobError::WriteDatabase {
+        path: options.database_path.clone(),
+        source,
+    };
+    if options.verify == VerifyMode::Colmap {
+        let summary = write_raw_matches(db, &tracked, replace).map_err(write_error)?;
+        ledger.after_write(&names, &tracked.keypoints)?;
+        eprintln!(
+            "wrote {} keypoints of {} images and the raw matches of {} pairs",
+            summary.keypoints,
+            summary.images,
+            tracked.pairs.len()
+        );
+        if options.stats_path.is_some() {
+            eprintln!("note: --stats_path describes tiepoint's own verification; with --verify colmap it is not written");
+        }
+        return verify_with_colmap(options, all_pairs, registered);
+    }
+    let summary =
+        write_tracked(db, &tracked, &VerifyOptions::default(), replace).map_err(write_error)?;
+    ledger.after_write(&names, &tracked.keypoints)?;
+    let inliers: usize = summary.verifications.iter().map(|v| v.num_inliers()).sum();
+    eprintln!(
+        "wrote {} keypoints of {} images, {} pairs, {} verified matches ({:.1} per pair)",
+        summary.keypoints,
+        summary.images,
+        summary.verifications.len(),
+        inliers,
+        inliers as f64 / summary.verifications.len().max(1) as f64
+    );
+    let stats = TrackStats::new(options.tracks, &tracked, &summary);
+    eprintln!("{stats}\n  strategy time:        {tracks_s:.2} s");
+    if let Some(path) = &options.stats_path {
+        write_atomically(path, stats.to_json().as_bytes()).map_err(|source| {
+            MatchJobError::WriteStats {
+                path: path.clone(),
+                source,
+            }
+        })?;
+    }
+    Ok(())
+}
+
+/// Lets COLMAP verify `pairs`, whose raw matches are in the database and whose
+/// geometries `write_raw_matches` removed.
+fn verify_with_colmap(
+    options: &MatchJobOptions,
+    pairs: &[PairMatches],
+    registered: &[Registered],
+) -> Result<(), MatchJobError> {
+    let names: BTreeMap<u32, &str> = registered
+        .iter()
+        .map(|r| (r.image_id, r.name.as_str()))
+        .collect();
+    let list = tempfile::Builder::new()
+        .prefix("tiepoint_pairs")
+        .suffix(".txt")
+        .tempfile()?;
+    let mut text = String::new();
+    for p in pairs {
+        if let (Some(a), Some(b)) = (names.get(&p.image_id1), names.get(&p.image_id2)) {
+            text.push_str(&format!("{a} {b}\n"));
+        }
+    }
+    std::fs::write(list.path(), text)?;
+    let status = Command::new(&options.colmap_path)
+        .env("QT_QPA_PLATFORM", "offscreen")
+        .arg("matches_importer")
+        .arg("--database_path")
+        .arg(&options.database_path)
+        .arg("--match_list_path")
+        .arg(list.path())
+        .args(["--match_type", "pairs", "--SiftMatching.use_gpu", "0"])
+        .status()
+        .map_err(|source| MatchJobError::RunColmap {
+            path: options.colmap_path.clone(),
+            source,
+        })?;
+    if !status.success() {
+        return Err(MatchJobError::ColmapFailed { status });
+    }
+    Ok(())
+}
