@@ -11,8 +11,8 @@ use super::Outcome;
 use crate::colmap::CameraModel;
 use crate::matcher::device::Device;
 use crate::matcher::job::{run_match_job, MatchJobOptions, SubpixelMode, VerifyMode};
-use crate::matcher::pairs::PairSpec;
-use crate::matcher::pipeline::{RotationMode, ScaleMode};
+use crate::matcher::options::{RotationMode, ScaleMode};
+use crate::matcher::pair_selection::PairSpec;
 use crate::tracks::TrackStrategy;
 
 const MATCH_EXAMPLES: &str = "\
@@ -84,7 +84,7 @@ pub struct MatchArgs {
     #[arg(
         long = "rotation_accept_fraction",
         visible_alias = "rotation-accept-fraction",
-        default_value_t = crate::matcher::pipeline::DEFAULT_IDENTITY_ACCEPT_FRACTION
+        default_value_t = crate::matcher::options::DEFAULT_IDENTITY_ACCEPT_FRACTION
     )]
     pub rotation_accept_fraction: f64,
     /// Full-resolution sub-pixel stage (`matcher::subpixel`): patch, or none.

@@ -19,7 +19,7 @@
 //! device type `Cpu`) runs on the same CPU cores as the CPU path, slower, so `auto`
 //! runs the CPU path beside it and only `--device gpu` uses it (as the tests do).
 //! [`GpuMatcher`] is the backend `tiepoint match` hands to the pipeline
-//! (`matcher::pipeline::MatchCompute`): backbone, coarse and fine head on the GPU. Agreement with the CPU path (within 1e-3 relative; coarse match sets identical
+//! (`matcher::compute::MatchCompute`): backbone, coarse and fine head on the GPU. Agreement with the CPU path (within 1e-3 relative; coarse match sets identical
 //! but for ties) is checked by `tests/gpu_*.rs`, on software Vulkan (Mesa lavapipe)
 //! where no GPU exists.
 pub mod coarse;
@@ -34,7 +34,7 @@ pub use fine::GpuFineHead;
 
 use crate::matcher::coarse::{CoarseError, CoarseMatch, CoarseOptions};
 use crate::matcher::network::{StateDict, WeightsError, DESC_DIM};
-use crate::matcher::pipeline::{ComputeError, MatchCompute};
+use crate::matcher::compute::{ComputeError, MatchCompute};
 use crate::matcher::preprocess::GrayImage32;
 
 #[derive(Debug, thiserror::Error)]

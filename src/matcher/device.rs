@@ -13,7 +13,8 @@ use std::path::Path;
 
 use thiserror::Error;
 
-use crate::matcher::pipeline::{Extractor, MatchCompute};
+use crate::matcher::compute::MatchCompute;
+use crate::matcher::features::Extractor;
 
 /// The user's choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]

@@ -5,7 +5,7 @@
 //! images that are missing (COLMAP's defaults: SIMPLE_RADIAL, the EXIF focal prior of
 //! `matcher::exif` when a JPEG has one, else 1.2·max(w, h); principal point at the
 //! centre, one camera per image unless `single_camera`); choose the pairs; match each
-//! pair not yet in the match store (`matcher::pipeline`, features cached per image so
+//! pair not yet in the match store (`matcher::pair`, features cached per image so
 //! each image and orientation runs through the network once), with the
 //! full-resolution sub-pixel stage of `matcher::subpixel` unless `SubpixelMode::None`;
 //! then the track strategy and the one writer of `tracks::writer` verify and write
@@ -34,18 +34,18 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use thiserror::Error;
 
-use crate::colmap::database::{CameraRecord, Database, DatabaseError, ImageRecord};
 use crate::colmap::camera_models::CameraModelError;
+use crate::colmap::database::{CameraRecord, Database, DatabaseError, ImageRecord};
 use crate::colmap::CameraModel;
 use crate::matcher::device::{self, Device, DeviceError};
+use crate::matcher::error::PipelineError;
+use crate::matcher::features::{Extractor, ImageSource};
 use crate::matcher::ledger::{Ledger, LedgerError};
 use crate::matcher::network::xfeat::XFeat;
 use crate::matcher::network::NetworkError;
-use crate::matcher::pairs::{make_pairs, PairImage, PairList, PairSpec, PairsError};
-use crate::matcher::pipeline::{
-    default_scoring_size, match_pair, Extractor, ImageSource, PairResult, PipelineError,
-    PipelineOptions, RotationMode, ScaleMode,
-};
+use crate::matcher::options::{default_scoring_size, PipelineOptions, RotationMode, ScaleMode};
+use crate::matcher::pair::{match_pair, PairMatch};
+use crate::matcher::pair_selection::{make_pairs, PairImage, PairList, PairSpec, PairsError};
 use crate::matcher::store::{weights_hash, write_atomically, MatchStore, StoreError};
 use crate::matcher::subpixel::{
     refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions, SubpixelStats,
@@ -602,7 +602,7 @@ impl PairMatcher<'_> {
         i: usize,
         j: usize,
         full_res: &mut Lru<usize, Arc<GrayImage>>,
-    ) -> Result<(PairResult, Option<SubpixelStats>), PipelineError> {
+    ) -> Result<(PairMatch, Option<SubpixelStats>), PipelineError> {
         let mut r = match_pair(self.extractor, i, j, &self.options)?;
         let Some(sp) = &self.subpixel else {
             return Ok((r, None));
@@ -637,7 +637,7 @@ impl PairMatcher<'_> {
         path: &Path,
         ri: &Registered,
         rj: &Registered,
-        result: PairResult,
+        result: PairMatch,
         subpixel_stats: Option<&SubpixelStats>,
     ) -> Result<PairMatches, MatchJobError> {
         let pair = PairMatches {

@@ -8,20 +8,31 @@
 //! - [`coarse`]: dense dual-softmax mutual-nearest-neighbour matching of two grids.
 //! - [`fine`]: decoding the fine head's offsets into bidirectional sub-pixel matches.
 //! - [`exif`]: the EXIF focal length prior of new cameras, read by hand from JPEGs.
+//! - [`options`], [`error`], [`compute`], [`rotation`], [`features`], [`scoring`],
+//!   [`pair`]: one pair's matching (its options and searches, errors, the backend
+//!   trait, rotated copies, cached features, candidate scores, `match_pair`).
+//! - [`pair_selection`]: which pairs to match; [`store`] and [`ledger`]: what is kept
+//!   beside the database; [`device`]: where the arithmetic runs; [`job`]: the match job.
 //!
 //! Descriptor layout shared with coarse and fine matching: see
 //! [`network::xfeat`] (cell `(i, j)` at `desc[(i * w8 + j) * 64 ..]`, raw,
 //! not L2-normalised).
 pub mod coarse;
+pub mod compute;
 pub mod device;
+pub mod error;
 pub mod exif;
+pub mod features;
 pub mod fine;
 pub mod job;
 pub mod ledger;
 pub mod network;
-pub mod pairs;
-pub mod pipeline;
+pub mod options;
+pub mod pair;
+pub mod pair_selection;
 pub mod preprocess;
+pub mod rotation;
+pub mod scoring;
 pub mod store;
 pub mod subpixel;
 pub mod weights_path;

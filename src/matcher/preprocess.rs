@@ -131,7 +131,7 @@ pub fn network_size(width: u32, height: u32, max_image_size: u32) -> (u32, u32) 
 
 /// The network input size of an original of `width × height` brought to
 /// `max_image_size` and then magnified `upscale` times (1: [`network_size`]). The
-/// scale search ([`crate::matcher::pipeline`]) matches an image of coarser ground
+/// scale search ([`crate::matcher::pair`]) matches an image of coarser ground
 /// resolution at twice the size of its partner.
 pub fn network_size_scaled(
     width: u32,

@@ -23,7 +23,8 @@ use std::time::UNIX_EPOCH;
 
 use thiserror::Error;
 
-use crate::matcher::pipeline::{FeatureCache, ImageFeatures, ImageSource, Rotation};
+use crate::matcher::features::{FeatureCache, ImageFeatures, ImageSource};
+use crate::matcher::rotation::Rotation;
 
 const FEATURE_MAGIC: &[u8; 8] = b"TPFEAT01";
 /// Bumped whenever the meaning of a stored feature or pair changes.

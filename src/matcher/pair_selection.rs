@@ -27,7 +27,7 @@ use crate::colmap::database::{Database, DatabaseError};
 
 /// A pair of another database counts with at least this many inliers (COLMAP's
 /// mapper's own minimum, `min_num_matches = 15`).
-pub const MIN_DATABASE_INLIERS: usize = 15;
+pub const MIN_DATABASE_INLIERS: usize = crate::colmap::MAPPER_MIN_NUM_MATCHES;
 
 /// A `--pairs` value.
 #[derive(Clone, Debug, PartialEq)]
