@@ -1,20 +1,20 @@
 //! Where the arithmetic of matching runs.
 //!
-//! By default the CPU network (`XFeat`) and `matcher::coarse` do the work. An
-//! [`crate::matcher::features::Extractor`] given a [`MatchCompute`]
-//! (`Extractor::with_compute`; the GPU path of `crate::gpu` is one, behind the `gpu`
-//! feature) sends the backbone forward, the coarse matching and the fine head there
-//! instead; preprocessing, rotation, the fine decoding and the mapping back to
-//! original pixels stay in the matcher, shared by both.
-use crate::matcher::coarse::{CoarseMatch, CoarseOptions};
+//! An [`crate::matcher::features::Extractor`] always runs the backbone forward, the
+//! coarse matching and the fine head on one [`MatchCompute`]: [`CpuCompute`] (the CPU
+//! network `XFeat` and `matcher::coarse`, the reference), or the GPU path of
+//! `crate::gpu` behind the `gpu` feature. Preprocessing, rotation, the fine decoding
+//! and the mapping back to original pixels stay in the matcher, shared by both.
+use crate::matcher::coarse::{match_coarse, CoarseMatch, CoarseOptions};
+use crate::matcher::network::xfeat::{XFeat, DESC_DIM};
 use crate::matcher::preprocess::GrayImage32;
 
 /// A failure of a [`MatchCompute`] backend.
 pub type ComputeError = Box<dyn std::error::Error + Send + Sync>;
 
-/// The three heavy steps of matching, on a backend other than the CPU network.
+/// The three heavy steps of matching, on one backend.
 ///
-/// Each must compute what the CPU path computes (`XFeat::dense_features`' descriptors,
+/// Each must compute what the CPU path ([`CpuCompute`]) computes (`XFeat::dense_features`' descriptors,
 /// `matcher::coarse::match_coarse`, `XFeat::fine_logits`) up to the backend's rounding.
 pub trait MatchCompute: Sync {
     /// One line naming the backend (a GPU adapter, say), for messages.
@@ -34,4 +34,47 @@ pub trait MatchCompute: Sync {
     ) -> Result<Vec<CoarseMatch>, ComputeError>;
     /// The fine head's `n × 64` logits of the descriptor rows `fa` against `fb`.
     fn fine_logits(&self, fa: &[f32], fb: &[f32], n: usize) -> Result<Vec<f32>, ComputeError>;
+}
+
+/// The CPU path: XFeat's Rust network and `matcher::coarse`. Its errors are the
+/// network's and the coarse matcher's own (`NetworkError`, `CoarseError`), boxed.
+pub struct CpuCompute {
+    net: XFeat,
+}
+
+impl CpuCompute {
+    pub fn new(net: XFeat) -> CpuCompute {
+        CpuCompute { net }
+    }
+
+    pub fn net(&self) -> &XFeat {
+        &self.net
+    }
+}
+
+impl MatchCompute for CpuCompute {
+    fn describe(&self) -> String {
+        "CPU".to_owned()
+    }
+
+    fn dense_descriptors(
+        &self,
+        image: &GrayImage32,
+    ) -> Result<(usize, usize, Vec<f32>), ComputeError> {
+        let dense = self.net.dense_features(image)?;
+        Ok((dense.h8, dense.w8, dense.desc))
+    }
+
+    fn coarse_matches(
+        &self,
+        desc_a: &[f32],
+        desc_b: &[f32],
+        options: &CoarseOptions,
+    ) -> Result<Vec<CoarseMatch>, ComputeError> {
+        Ok(match_coarse(desc_a, desc_b, DESC_DIM, options)?)
+    }
+
+    fn fine_logits(&self, fa: &[f32], fb: &[f32], n: usize) -> Result<Vec<f32>, ComputeError> {
+        Ok(self.net.fine_logits(fa, fb, n)?)
+    }
 }

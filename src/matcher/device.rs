@@ -9,12 +9,10 @@
 //! - The choice is printed on stderr (`device: ...`, with the adapter for a GPU).
 //! - The match store does not record the device: stored pairs and features are reused
 //!   by either backend (they agree within the tolerances of `tests/gpu_matcher.rs`).
-use std::path::Path;
-
 use thiserror::Error;
 
-use crate::matcher::compute::MatchCompute;
-use crate::matcher::features::Extractor;
+use crate::matcher::compute::{CpuCompute, MatchCompute};
+use crate::matcher::network::{StateDict, XFeat};
 
 /// The user's choice.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
@@ -44,13 +42,6 @@ pub enum DeviceError {
         source: crate::gpu::GpuError,
     },
     #[cfg(feature = "gpu")]
-    #[error("loading the XFeat weights {}", path.display())]
-    Weights {
-        path: std::path::PathBuf,
-        #[source]
-        source: crate::matcher::network::WeightsError,
-    },
-    #[cfg(feature = "gpu")]
     #[error("uploading the network to {adapter}")]
     Upload {
         adapter: String,
@@ -59,41 +50,40 @@ pub enum DeviceError {
     },
 }
 
-/// The resolved device: `None` runs the CPU path.
+/// The resolved device: the backend every step of matching runs on.
 pub struct Compute {
-    backend: Option<Box<dyn MatchCompute>>,
+    backend: Box<dyn MatchCompute>,
 }
 
 impl Compute {
     /// One line naming what runs the matcher.
     pub fn describe(&self) -> String {
-        match &self.backend {
-            Some(b) => b.describe(),
-            None => "CPU".to_owned(),
-        }
+        self.backend.describe()
     }
 
-    /// `extractor` running on this device.
-    pub fn attach<'a>(&'a self, extractor: Extractor<'a>) -> Extractor<'a> {
-        match &self.backend {
-            Some(b) => extractor.with_compute(b.as_ref()),
-            None => extractor,
-        }
+    /// The backend, for [`crate::matcher::features::Extractor::new`].
+    pub fn backend(&self) -> &dyn MatchCompute {
+        self.backend.as_ref()
     }
 }
 
-/// Resolves `device`, loading the GPU's copy of the weights at `weights` when it runs
-/// there; prints the choice on stderr.
-pub fn open(device: Device, weights: &Path) -> Result<Compute, DeviceError> {
-    let compute = resolve(device, weights)?;
+/// Resolves `device`: the CPU runs `net`; a GPU gets its own copy of the weights
+/// from `weights`. Prints the choice on stderr.
+pub fn open(device: Device, net: XFeat, weights: &StateDict) -> Result<Compute, DeviceError> {
+    let compute = resolve(device, net, weights)?;
     eprintln!("device: {}", compute.describe());
     Ok(compute)
 }
 
+fn cpu(net: XFeat) -> Compute {
+    Compute {
+        backend: Box::new(CpuCompute::new(net)),
+    }
+}
+
 #[cfg(feature = "gpu")]
-fn resolve(device: Device, weights: &Path) -> Result<Compute, DeviceError> {
+fn resolve(device: Device, net: XFeat, weights: &StateDict) -> Result<Compute, DeviceError> {
     use crate::gpu::{select, Backend, GpuMatcher};
-    use crate::matcher::network::StateDict;
 
     let wanted = match device {
         Device::Cpu => crate::gpu::Device::Cpu,
@@ -106,30 +96,26 @@ fn resolve(device: Device, weights: &Path) -> Result<Compute, DeviceError> {
         eprintln!("{note}");
     }
     match backend {
-        Backend::Cpu => Ok(Compute { backend: None }),
+        Backend::Cpu => Ok(cpu(net)),
         Backend::Gpu(ctx) => {
-            let sd = StateDict::load(weights).map_err(|source| DeviceError::Weights {
-                path: weights.to_path_buf(),
-                source,
-            })?;
             let adapter = ctx.adapter().to_string();
-            let matcher = GpuMatcher::new(ctx, &sd)
+            let matcher = GpuMatcher::new(ctx, weights)
                 .map_err(|source| DeviceError::Upload { adapter, source })?;
             Ok(Compute {
-                backend: Some(Box::new(matcher)),
+                backend: Box::new(matcher),
             })
         }
     }
 }
 
 #[cfg(not(feature = "gpu"))]
-fn resolve(device: Device, _weights: &Path) -> Result<Compute, DeviceError> {
+fn resolve(device: Device, net: XFeat, _weights: &StateDict) -> Result<Compute, DeviceError> {
     match device {
         Device::Gpu => Err(DeviceError::NotBuilt),
         Device::Auto => {
             eprintln!("built without the gpu feature: running on the CPU");
-            Ok(Compute { backend: None })
+            Ok(cpu(net))
         }
-        Device::Cpu => Ok(Compute { backend: None }),
+        Device::Cpu => Ok(cpu(net)),
     }
 }

@@ -3,7 +3,7 @@
 use thiserror::Error;
 
 use crate::matcher::coarse::CoarseError;
-use crate::matcher::compute::ComputeError;
+use crate::matcher::compute::{ComputeError, MatchCompute};
 use crate::matcher::fine::FineError;
 use crate::matcher::network::xfeat::NetworkError;
 use crate::matcher::preprocess::PreprocessError;
@@ -77,6 +77,72 @@ impl PipelineError {
             | PipelineError::Cache { index, .. } => Some(*index),
             PipelineError::Compute { image, .. } => *image,
             _ => None,
+        }
+    }
+}
+
+impl PipelineError {
+    /// A backbone failure of image `index` on `compute` (the CPU's network errors keep
+    /// their own variant).
+    pub(crate) fn backbone(
+        compute: &dyn MatchCompute,
+        (index, name): (usize, &str),
+        source: ComputeError,
+    ) -> PipelineError {
+        match source.downcast::<NetworkError>() {
+            Ok(source) => PipelineError::Network {
+                index,
+                name: name.to_owned(),
+                source,
+            },
+            Err(source) => PipelineError::Compute {
+                image: Some(index),
+                what: format!("image {name}: backbone"),
+                backend: compute.describe(),
+                source,
+            },
+        }
+    }
+
+    /// A coarse matching failure of the pair `names` on `compute`.
+    pub(crate) fn coarse(
+        compute: &dyn MatchCompute,
+        names: (&str, &str),
+        source: ComputeError,
+    ) -> PipelineError {
+        match source.downcast::<CoarseError>() {
+            Ok(source) => PipelineError::Coarse {
+                name_a: names.0.to_owned(),
+                name_b: names.1.to_owned(),
+                source: *source,
+            },
+            Err(source) => PipelineError::Compute {
+                image: None,
+                what: format!("pair {} / {}: coarse matching", names.0, names.1),
+                backend: compute.describe(),
+                source,
+            },
+        }
+    }
+
+    /// A fine head failure of the pair `names` on `compute`.
+    pub(crate) fn fine_head(
+        compute: &dyn MatchCompute,
+        names: (&str, &str),
+        source: ComputeError,
+    ) -> PipelineError {
+        match source.downcast::<NetworkError>() {
+            Ok(source) => PipelineError::FineHead {
+                name_a: names.0.to_owned(),
+                name_b: names.1.to_owned(),
+                source,
+            },
+            Err(source) => PipelineError::Compute {
+                image: None,
+                what: format!("pair {} / {}: fine head", names.0, names.1),
+                backend: compute.describe(),
+                source,
+            },
         }
     }
 }

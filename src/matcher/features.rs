@@ -6,7 +6,6 @@ use std::sync::{Arc, Mutex};
 use crate::matcher::compute::MatchCompute;
 use crate::matcher::error::PipelineError;
 use crate::matcher::fine::GridGeometry;
-use crate::matcher::network::xfeat::XFeat;
 use crate::matcher::preprocess::{prepare_scaled, GrayImage32, PreprocessError};
 use crate::matcher::rotation::{rotate_image, Rotation};
 use crate::util::lru::Lru;
@@ -65,23 +64,22 @@ impl ImageFeatures {
     }
 }
 
-/// Runs the backbone on `gray` (the original image) resized to `image_size` and
-/// rotated by `k·45°`.
+/// Runs the backbone on `compute` on `gray` (the original image) resized to
+/// `image_size` and rotated by `k·45°`.
 pub fn compute_features(
-    net: &XFeat,
+    compute: &dyn MatchCompute,
     gray: &GrayImage32,
     image_size: u32,
     k: u8,
     (index, name): (usize, &str),
 ) -> Result<ImageFeatures, PipelineError> {
-    compute_features_on(net, None, gray, image_size, 1, k, (index, name))
+    compute_features_on(compute, gray, image_size, 1, k, (index, name))
 }
 
-/// [`compute_features`] with the backbone on `compute` when given, the network image
-/// magnified `upscale` times ([`crate::matcher::preprocess::prepare_scaled`]).
+/// [`compute_features`] with the network image magnified `upscale` times
+/// ([`crate::matcher::preprocess::prepare_scaled`]).
 pub fn compute_features_on(
-    net: &XFeat,
-    compute: Option<&dyn MatchCompute>,
+    compute: &dyn MatchCompute,
     gray: &GrayImage32,
     image_size: u32,
     upscale: u32,
@@ -95,26 +93,9 @@ pub fn compute_features_on(
             source,
         })?;
     let (canvas, rotation) = rotate_image(&prepared.image, k);
-    let (h8, w8, desc) = match compute {
-        Some(c) => c
-            .dense_descriptors(&canvas)
-            .map_err(|source| PipelineError::Compute {
-                image: Some(index),
-                what: format!("image {name}: backbone"),
-                backend: c.describe(),
-                source,
-            })?,
-        None => {
-            let dense = net
-                .dense_features(&canvas)
-                .map_err(|source| PipelineError::Network {
-                    index,
-                    name: name.to_owned(),
-                    source: Box::new(source),
-                })?;
-            (dense.h8, dense.w8, dense.desc)
-        }
-    };
+    let (h8, w8, desc) = compute
+        .dense_descriptors(&canvas)
+        .map_err(|source| PipelineError::backbone(compute, (index, name), source))?;
     Ok(ImageFeatures {
         original: [prepared.original_width, prepared.original_height],
         rotation,
@@ -180,14 +161,14 @@ pub struct ExtractorCounts {
     pub decodes: usize,
 }
 
-/// Features on demand: memory, then the persistent cache, then the network.
+/// Features on demand: memory, then the persistent cache, then the backbone on the
+/// extractor's [`MatchCompute`].
 ///
 /// Memory holds feature maps of at most [`MEMORY_BYTES`] of descriptors in all (least
 /// recently used dropped first, the newest always kept); the
 /// persistent cache, when given, holds all of them.
 pub struct Extractor<'a> {
-    net: &'a XFeat,
-    compute: Option<&'a dyn MatchCompute>,
+    compute: &'a dyn MatchCompute,
     images: Vec<ImageSource>,
     cache: Option<&'a dyn FeatureCache>,
     memory: Mutex<Lru<FeatureKey, Arc<ImageFeatures>>>,
@@ -195,14 +176,14 @@ pub struct Extractor<'a> {
 }
 
 impl<'a> Extractor<'a> {
+    /// Features of `images` computed on `compute`, persisted in `cache` when given.
     pub fn new(
-        net: &'a XFeat,
+        compute: &'a dyn MatchCompute,
         images: Vec<ImageSource>,
         cache: Option<&'a dyn FeatureCache>,
     ) -> Extractor<'a> {
         Extractor {
-            net,
-            compute: None,
+            compute,
             images,
             cache,
             memory: Mutex::new(Lru::with_budget(MEMORY_BYTES)),
@@ -210,19 +191,8 @@ impl<'a> Extractor<'a> {
         }
     }
 
-    /// Runs the backbone, coarse matching and fine head on `compute` instead of the
-    /// CPU network.
-    pub fn with_compute(mut self, compute: &'a dyn MatchCompute) -> Extractor<'a> {
-        self.compute = Some(compute);
-        self
-    }
-
-    pub fn net(&self) -> &XFeat {
-        self.net
-    }
-
-    /// The backend given by [`Extractor::with_compute`], if any.
-    pub fn compute(&self) -> Option<&'a dyn MatchCompute> {
+    /// The backend the backbone, coarse matching and fine head run on.
+    pub fn compute(&self) -> &'a dyn MatchCompute {
         self.compute
     }
 
@@ -336,7 +306,6 @@ impl<'a> Extractor<'a> {
                     continue;
                 }
                 let f = compute_features_on(
-                    self.net,
                     self.compute,
                     &gray,
                     image_size,

@@ -42,11 +42,11 @@ use crate::matcher::error::PipelineError;
 use crate::matcher::features::{Extractor, ImageSource};
 use crate::matcher::ledger::{Ledger, LedgerError};
 use crate::matcher::network::xfeat::XFeat;
-use crate::matcher::network::NetworkError;
+use crate::matcher::network::{NetworkError, StateDict, WeightsError};
 use crate::matcher::options::{default_scoring_size, PipelineOptions, RotationMode, ScaleMode};
 use crate::matcher::pair::{match_pair, PairMatch};
 use crate::matcher::pair_selection::{make_pairs, PairImage, PairList, PairSpec, PairsError};
-use crate::matcher::store::{weights_hash, write_atomically, MatchStore, StoreError};
+use crate::matcher::store::{MatchStore, StoreError};
 use crate::matcher::subpixel::{
     refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions, SubpixelStats,
 };
@@ -56,6 +56,8 @@ use crate::tracks::encoding::EncodingError;
 use crate::tracks::writer::{write_raw_matches, WriterError};
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
 use crate::tracks::{TrackStats, TrackStrategy, TracksError, VerifyOptions};
+use crate::util::fs::{write_bytes_atomically, FsError};
+use crate::util::hash::fnv1a64;
 use crate::util::image_files::find_images;
 use crate::util::lru::Lru;
 
@@ -173,6 +175,8 @@ pub enum MatchJobError {
     #[error(transparent)]
     Store(#[from] StoreError),
     #[error(transparent)]
+    Fs(#[from] FsError),
+    #[error(transparent)]
     Pairs(#[from] PairsError),
     #[error(transparent)]
     Tracks(#[from] TracksError),
@@ -200,7 +204,7 @@ pub enum MatchJobError {
     WriteStats {
         path: PathBuf,
         #[source]
-        source: StoreError,
+        source: FsError,
     },
     #[error(transparent)]
     Io(#[from] std::io::Error),
@@ -267,12 +271,24 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
     let started = Instant::now();
     options.check()?;
     let weights = resolve_weights(options.weights.as_deref())?;
-    let net = XFeat::load(&weights).map_err(|source| MatchJobError::LoadWeights {
+    // The weights file is read once: hashed for the match store, parsed for the CPU
+    // network and the GPU's copy.
+    let load_error = |source: WeightsError| MatchJobError::LoadWeights {
         path: weights.clone(),
-        source,
+        source: NetworkError::from(source),
+    };
+    let bytes = std::fs::read(&weights).map_err(|source| {
+        load_error(WeightsError::Io {
+            path: weights.clone(),
+            source,
+        })
     })?;
-    let hash = weights_hash(&weights)?;
-    let device = device::open(options.device, &weights)?;
+    let state_dict = StateDict::from_bytes(&bytes, &weights).map_err(load_error)?;
+    let net = XFeat::from_state_dict(&state_dict).map_err(load_error)?;
+    let hash = fnv1a64(&bytes);
+    drop(bytes);
+    let device = device::open(options.device, net, &state_dict)?;
+    drop(state_dict);
     if !options.image_path.is_dir() {
         return Err(MatchJobError::NotAFolder {
             path: options.image_path.clone(),
@@ -314,7 +330,7 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
             path: options.image_path.join(&r.name),
         })
         .collect();
-    let extractor = device.attach(Extractor::new(&net, sources, Some(&store)));
+    let extractor = Extractor::new(device.backend(), sources, Some(&store));
     let matcher = PairMatcher {
         extractor: &extractor,
         store: &store,
@@ -663,7 +679,7 @@ impl PairMatcher<'_> {
             "matches": pair.len(),
             "subpixel": subpixel_stats,
         });
-        write_atomically(
+        write_bytes_atomically(
             &MatchStore::pair_info_path(path),
             info.to_string().as_bytes(),
         )?;
@@ -746,7 +762,7 @@ fn write_pairs(
     let stats = TrackStats::new(options.tracks, &tracked, &summary);
     eprintln!("{stats}\n  strategy time:        {tracks_s:.2} s");
     if let Some(path) = &options.stats_path {
-        write_atomically(path, stats.to_json().as_bytes()).map_err(|source| {
+        write_bytes_atomically(path, stats.to_json().as_bytes()).map_err(|source| {
             MatchJobError::WriteStats {
                 path: path.clone(),
                 source,

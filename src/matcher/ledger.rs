@@ -29,7 +29,8 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 use crate::colmap::database::{Database, DatabaseError};
-use crate::matcher::store::{fnv1a64, write_atomically, StoreError};
+use crate::util::fs::{write_bytes_atomically, FsError};
+use crate::util::hash::fnv1a64;
 
 /// The ledger file's name inside the match store.
 pub const LEDGER_FILE: &str = "written.json";
@@ -48,8 +49,14 @@ pub enum LedgerError {
         if images.len() == 1 { "has" } else { "have" }
     )]
     Foreign { path: PathBuf, images: Vec<String> },
+    #[error("match store {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error(transparent)]
-    Store(#[from] StoreError),
+    Fs(#[from] FsError),
     #[error(transparent)]
     Database(#[from] DatabaseError),
 }
@@ -98,11 +105,10 @@ impl Ledger {
             })?,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Entries::default(),
             Err(source) => {
-                return Err(StoreError::Io {
+                return Err(LedgerError::Io {
                     path: path.clone(),
                     source,
-                }
-                .into())
+                })
             }
         };
         Ok(Ledger { path, entries })
@@ -236,7 +242,7 @@ impl Ledger {
             path: self.path.clone(),
             message: e.to_string(),
         })?;
-        write_atomically(&self.path, &bytes)?;
+        write_bytes_atomically(&self.path, &bytes)?;
         Ok(())
     }
 }

@@ -69,6 +69,7 @@ pub fn match_pair(
     b: usize,
     options: &PipelineOptions,
 ) -> Result<PairMatch, PipelineError> {
+    options.check()?;
     let name_a = extractor.source(a)?.name.clone();
     let name_b = extractor.source(b)?.name.clone();
     let names = (name_a.as_str(), name_b.as_str());
@@ -192,35 +193,16 @@ fn fine_matches(
         desc_a.extend_from_slice(&fa.desc[ia * DESC_DIM..(ia + 1) * DESC_DIM]);
         desc_b.extend_from_slice(&fb.desc[ib * DESC_DIM..(ib + 1) * DESC_DIM]);
     }
-    let head_error = |source| PipelineError::FineHead {
-        name_a: name_a.to_owned(),
-        name_b: name_b.to_owned(),
-        source: Box::new(source),
+    let compute = extractor.compute();
+    let head = |x: &[f32], y: &[f32]| {
+        compute
+            .fine_logits(x, y, n)
+            .map_err(|source| PipelineError::fine_head(compute, (name_a, name_b), source))
     };
     let (logits_ab, logits_ba) = if n == 0 {
         (Vec::new(), Vec::new())
-    } else if let Some(c) = extractor.compute() {
-        let head = |x: &[f32], y: &[f32]| {
-            c.fine_logits(x, y, n)
-                .map_err(|source| PipelineError::Compute {
-                    image: None,
-                    what: format!("pair {name_a} / {name_b}: fine head"),
-                    backend: c.describe(),
-                    source,
-                })
-        };
-        (head(&desc_a, &desc_b)?, head(&desc_b, &desc_a)?)
     } else {
-        (
-            extractor
-                .net()
-                .fine_logits(&desc_a, &desc_b, n)
-                .map_err(head_error)?,
-            extractor
-                .net()
-                .fine_logits(&desc_b, &desc_a, n)
-                .map_err(head_error)?,
-        )
+        (head(&desc_a, &desc_b)?, head(&desc_b, &desc_a)?)
     };
     let fine = refine_bidirectional(
         coarse_matches,

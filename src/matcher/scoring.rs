@@ -3,11 +3,11 @@
 use nalgebra::Vector2;
 
 use crate::geometry::two_view::{estimate_fundamental_ransac, EpipolarDistance, RansacOptions};
-use crate::matcher::coarse::{match_coarse, CoarseMatch, CoarseOptions};
+use crate::matcher::coarse::{CoarseMatch, CoarseOptions};
 use crate::matcher::compute::MatchCompute;
 use crate::matcher::error::PipelineError;
 use crate::matcher::features::ImageFeatures;
-use crate::matcher::network::xfeat::DESC_DIM;
+use crate::matcher::network::xfeat::CELL;
 
 /// The orientation with the most matches (the smallest `k` on ties).
 pub fn best_orientation(scores: &[usize]) -> u8 {
@@ -20,34 +20,22 @@ pub fn best_orientation(scores: &[usize]) -> u8 {
     best as u8
 }
 
-/// Coarse matches of `a` against `b`, on `compute` when given, else the CPU.
+/// Coarse matches of `a` against `b` on `compute`.
 pub(crate) fn coarse(
-    compute: Option<&dyn MatchCompute>,
+    compute: &dyn MatchCompute,
     a: &ImageFeatures,
     b: &ImageFeatures,
     options: &CoarseOptions,
     names: (&str, &str),
 ) -> Result<Vec<CoarseMatch>, PipelineError> {
-    if let Some(c) = compute {
-        return c
-            .coarse_matches(&a.desc, &b.desc, options)
-            .map_err(|source| PipelineError::Compute {
-                image: None,
-                what: format!("pair {} / {}: coarse matching", names.0, names.1),
-                backend: c.describe(),
-                source,
-            });
-    }
-    match_coarse(&a.desc, &b.desc, DESC_DIM, options).map_err(|source| PipelineError::Coarse {
-        name_a: names.0.to_owned(),
-        name_b: names.1.to_owned(),
-        source,
-    })
+    compute
+        .coarse_matches(&a.desc, &b.desc, options)
+        .map_err(|source| PipelineError::coarse(compute, names, source))
 }
 
 /// Sampson threshold of [`geometric_score`], in canvas pixels: half a cell, the
 /// quantisation of a coarse match.
-pub const GEOMETRIC_SCORE_MAX_ERROR: f64 = 4.0;
+pub const GEOMETRIC_SCORE_MAX_ERROR: f64 = CELL as f64 / 2.0;
 
 /// RANSAC samples of [`geometric_score`].
 const GEOMETRIC_SCORE_ITERATIONS: usize = 2000;
@@ -60,7 +48,8 @@ const GEOMETRIC_SCORE_ITERATIONS: usize = 2000;
 pub fn geometric_score(a: &ImageFeatures, b: &ImageFeatures, matches: &[CoarseMatch]) -> usize {
     let centre = |f: &ImageFeatures, idx: u32| {
         let (i, w) = (idx as usize, f.w8.max(1));
-        Vector2::new((i % w) as f64 * 8.0 + 4.0, (i / w) as f64 * 8.0 + 4.0)
+        let (cell, half) = (CELL as f64, CELL as f64 / 2.0);
+        Vector2::new((i % w) as f64 * cell + half, (i / w) as f64 * cell + half)
     };
     let xa: Vec<Vector2<f64>> = matches.iter().map(|m| centre(a, m.idx_a)).collect();
     let xb: Vec<Vector2<f64>> = matches.iter().map(|m| centre(b, m.idx_b)).collect();

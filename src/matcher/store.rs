@@ -17,14 +17,16 @@
 //! so a killed run leaves only complete files; the `.json` is written before the
 //! `.pair`, which marks the pair done. A pair done is not recomputed unless the caller
 //! asks to overwrite. Integers and floats are little-endian.
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::UNIX_EPOCH;
 
 use thiserror::Error;
 
 use crate::matcher::features::{FeatureCache, ImageFeatures, ImageSource};
+use crate::matcher::network::xfeat::CELL;
 use crate::matcher::rotation::Rotation;
+use crate::util::fs::{write_bytes_atomically, FsError};
+use crate::util::hash::fnv1a64;
 
 const FEATURE_MAGIC: &[u8; 8] = b"TPFEAT01";
 /// Bumped whenever the meaning of a stored feature or pair changes.
@@ -40,40 +42,8 @@ pub enum StoreError {
     },
     #[error("match store {}: {message}", path.display())]
     Invalid { path: PathBuf, message: String },
-}
-
-/// 64-bit FNV-1a: a stable hash (unlike `std`'s, fixed across Rust versions).
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
-
-/// The hash of a weights file's bytes.
-pub fn weights_hash(path: &Path) -> Result<u64, StoreError> {
-    let bytes = std::fs::read(path).map_err(|source| StoreError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    Ok(fnv1a64(&bytes))
-}
-
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
-    let io = |source| StoreError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = path.parent().unwrap_or_else(|| Path::new("."));
-    std::fs::create_dir_all(dir).map_err(io)?;
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
-    tmp.write_all(bytes).map_err(io)?;
-    tmp.as_file().sync_all().map_err(io)?;
-    tmp.persist(path).map_err(|e| io(e.error))?;
-    Ok(())
+    #[error(transparent)]
+    Fs(#[from] FsError),
 }
 
 /// The match store rooted at one folder.
@@ -201,7 +171,12 @@ fn decode_features(key: &str, bytes: &[u8]) -> Option<ImageFeatures> {
     let [ow, oh, bw, bh, cw, ch, k, w8, h8] = v;
     let k = u8::try_from(k).ok()?;
     let rotation = Rotation::new(k, bw, bh);
-    if rotation.canvas != [cw, ch] || cw / 8 != w8 || ch / 8 != h8 || ow == 0 || oh == 0 {
+    if rotation.canvas != [cw, ch]
+        || cw / CELL as u32 != w8
+        || ch / CELL as u32 != h8
+        || ow == 0
+        || oh == 0
+    {
         return None;
     }
     let data = &rest[36..];
@@ -249,7 +224,7 @@ impl FeatureCache for MatchStore {
         let Some(key) = self.feature_key(image, image_size, upscale, k) else {
             return Err(format!("cannot stat {}", image.path.display()));
         };
-        write_atomically(&self.feature_path(&key), &encode_features(&key, features))
+        write_bytes_atomically(&self.feature_path(&key), &encode_features(&key, features))
             .map_err(|e| e.to_string())
     }
 }
@@ -257,14 +232,6 @@ impl FeatureCache for MatchStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn fnv_matches_published_vectors() {
-        // FNV-1a 64 test vectors (Fowler/Noll/Vo reference tables).
-        assert_eq!(fnv1a64(b""), 0xcbf29ce484222325);
-        assert_eq!(fnv1a64(b"a"), 0xaf63dc4c8601ec8c);
-        assert_eq!(fnv1a64(b"foobar"), 0x85944171f73967e8);
-    }
 
     #[test]
     fn features_round_trip_and_stale_keys_miss() {

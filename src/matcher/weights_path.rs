@@ -1,9 +1,9 @@
 //! Where the XFeat weights are found.
 //!
-//! Order (SPEC, "Weights"): `--weights PATH`, else `$TIEPOINT_WEIGHTS`, else
-//! `$TIEPOINT_CACHE/xfeat.pt` with `TIEPOINT_CACHE` defaulting to
-//! `~/.cache/tiepoint`. A path given explicitly (flag or variable) must exist;
-//! nothing falls through silently to the next source.
+//! Order (see "Weights" in `docs/conventions.md`): `--weights PATH`, else
+//! `$TIEPOINT_WEIGHTS`, else `$TIEPOINT_CACHE/xfeat.pt` with `TIEPOINT_CACHE`
+//! defaulting to `~/.cache/tiepoint`. A path given explicitly (flag or variable) must
+//! exist; nothing falls through silently to the next source.
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};

@@ -250,6 +250,15 @@ where
     result
 }
 
+/// Writes `bytes` to `dest` atomically ([`write_file_atomically`]), replacing an
+/// existing file.
+pub fn write_bytes_atomically(dest: &Path, bytes: &[u8]) -> Result<(), FsError> {
+    use std::io::Write;
+    write_file_atomically(dest, true, |w: &mut std::io::BufWriter<std::fs::File>| {
+        w.write_all(bytes).map_err(io(dest, "cannot write"))
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,6 @@
 //! Small shared helpers.
 pub mod fs;
+pub mod hash;
 pub mod image_files;
 pub mod lru;
 pub mod rng;

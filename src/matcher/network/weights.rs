@@ -77,15 +77,21 @@ pub struct StateDict {
 impl StateDict {
     /// Reads a `torch.save` zip archive.
     pub fn load(path: &Path) -> Result<StateDict, WeightsError> {
-        let file = std::fs::File::open(path).map_err(|source| WeightsError::Io {
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
             path: path.to_path_buf(),
             source,
         })?;
+        StateDict::from_bytes(&bytes, path)
+    }
+
+    /// Parses the bytes of a `torch.save` zip archive read from `path` (named in
+    /// errors).
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<StateDict, WeightsError> {
         let zip_err = |source| WeightsError::Zip {
             path: path.to_path_buf(),
             source,
         };
-        let mut archive = zip::ZipArchive::new(std::io::BufReader::new(file)).map_err(zip_err)?;
+        let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes)).map_err(zip_err)?;
         let pkl_name = archive
             .file_names()
             .filter_map(Result::ok)

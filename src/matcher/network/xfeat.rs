@@ -47,6 +47,8 @@ use crate::matcher::preprocess::{GrayImage32, SIDE_MULTIPLE};
 
 /// Descriptor dimension.
 pub const DESC_DIM: usize = 64;
+/// XFeat's coarse descriptor cell: one descriptor per 8x8 pixels.
+pub const CELL: usize = 8;
 /// Fine-head window side (logits are `FINE_WINDOW²` per pair).
 pub const FINE_WINDOW: usize = 8;
 
