@@ -4,6 +4,8 @@
 //! - [`util`]: small shared helpers (seeded RNG, atomic folder writes).
 //! - [`colmap`]: COLMAP's database and sparse-model formats, camera models.
 //! - [`geometry`]: rigid transforms, two-view estimators, triangulation, alignment.
+//! - [`image`]: the 8-bit grey image, its grey conversions and the patch matcher,
+//!   shared by the matcher and the refinement.
 //! - [`synthetic`]: seeded scenes with exact ground truth for tests and benchmarks.
 //! - [`eval`]: the paper's metrics against ground truth.
 //! - [`tracks`]: per-pair matches to COLMAP keypoints and tracks (track connection).
@@ -16,6 +18,7 @@ pub mod eval;
 pub mod geometry;
 #[cfg(feature = "gpu")]
 pub mod gpu;
+pub mod image;
 pub mod matcher;
 pub mod refine;
 pub mod report;

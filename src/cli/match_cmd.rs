@@ -42,7 +42,7 @@ use crate::matcher::pipeline::{
 use crate::matcher::store::{weights_hash, write_atomically, MatchStore};
 use crate::matcher::subpixel::{refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions};
 use crate::matcher::weights_path::resolve_weights;
-use crate::refine::track::GrayImage;
+use crate::image::GrayImage;
 use crate::tracks::writer::write_raw_matches;
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
 use crate::tracks::{TrackStats, TrackStrategy, VerifyOptions};

@@ -4,7 +4,7 @@
 //! about one pixel *of the network image*, which is 2–3 original pixels when a 3072-px
 //! photograph is matched at 1024–1440 px. This stage moves that point to sub-pixel
 //! agreement with the anchored one on the original images, by the same patch matcher
-//! the multi-view track refinement uses ([`crate::refine::track::refine_observation`]:
+//! the multi-view track refinement uses ([`crate::image::patch::refine_observation`]:
 //! zero-normalised cross-correlation over integer offsets, then Lucas–Kanade with gain
 //! and bias).
 //!
@@ -23,32 +23,21 @@
 //! - **Search range from the resize ratio.** The integer search radius is two network
 //!   pixels in original pixels (`ceil(2·ratio)`, clamped to 2..=8) and the largest
 //!   accepted move 2.5 network pixels.
-//! - **Every integer offset is searched.** A lattice of step 2 and then the offsets
-//!   around its best did a third of the work but measured worse on Herz-Jesus-P8 at 1024 px (AUC@5/10/20 0.949 / 0.974 /
-//!   0.987, mean pose error 0.28° instead of 0.22°), so it was dropped.
+//! - **Every integer offset is searched.** A coarser lattice search did a third of
+//!   the work but measured worse, so it was dropped (see
+//!   docs/decisions/201-subpixel-stage.md).
 //! - A match whose patch is textureless, edge-like, low in correlation, or leaves an
 //!   image keeps its decoded point (counted in [`SubpixelStats`]).
 //!
-//! Measured on Herz-Jesus-P8, all 28 pairs, `--single_camera --tracks none`
-//! (`colmap_scripts/match_bench.sh`, pair pose AUC of the verified inliers against the
-//! GT cameras; COLMAP SIFT: 0.946 / 0.973 / 0.986 with 1,671 matches per pair):
-//!
-//! | max_image_size | `--subpixel` | AUC@5/10/20 | inliers per pair | moved | match wall time |
-//! |---|---|---|---|---|---|
-//! | 1024 | none | 0.902 / 0.951 / 0.976 | 2,279 | – | 51 s |
-//! | 1024 | patch | 0.959 / 0.980 / 0.990 | 3,876 | 50 %, mean 3.2 px | 92 s |
-//! | 1440 | patch | 0.958 / 0.979 / 0.990 | 8,081 | 53 %, mean 2.2 px | 238 s |
-//!
-//! More matches pass the 1.0-px fundamental-matrix RANSAC because their moved
-//! points are no longer 2–3 original pixels off. The stage's cost is the integer
-//! correlation search (radius `ceil(2·ratio)`): about 1.5 s per pair at 1024 px on
-//! the 2-core machine.
+//! The stage lets more matches pass the 1.0-px fundamental-matrix RANSAC and raises
+//! pair pose AUC, at about 1.5 s per pair at 1024 px (see
+//! docs/decisions/201-subpixel-stage.md).
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::image::{refine_observation, GrayImage, PatchMatchOptions, PatchOutcome};
 use crate::matcher::preprocess::GrayImage32;
-use crate::refine::track::{refine_observation, GrayImage, Outcome, PatchRefineOptions};
 
 /// Options of [`refine_pair_subpixel`]; each field says its default.
 #[derive(Clone, Debug, PartialEq)]
@@ -100,17 +89,10 @@ pub struct PairPoints<'a> {
     pub ratio_b: f64,
 }
 
-/// A [`GrayImage32`] (grey in 0..1) as the 8-bit image the patch matcher reads.
+/// A [`GrayImage32`] (grey in 0..1) as the 8-bit image the patch matcher reads
+/// ([`GrayImage::from_unit_gray`], the matcher's grey conversion).
 pub fn to_gray8(image: &GrayImage32) -> GrayImage {
-    GrayImage {
-        width: image.width as usize,
-        height: image.height as usize,
-        data: image
-            .data
-            .iter()
-            .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
-            .collect(),
-    }
+    GrayImage::from_unit_gray(image.width, image.height, &image.data)
 }
 
 /// Points bucketed on a square grid for radius queries.
@@ -205,100 +187,134 @@ pub fn refine_pair_subpixel(
     let radius_b = options.neighbour_radius_cells * 8.0 * pair.ratio_b;
     let buckets_a = Buckets::new(&pa, radius_a.max(1e-6));
     let buckets_b = Buckets::new(&pb, radius_b.max(1e-6));
-    let patch = |ratio: f64| PatchRefineOptions {
+    let patch = |ratio: f64| PatchMatchOptions {
         half_window: options.half_window,
         search_radius_px: ((2.0 * ratio).ceil() as usize).clamp(2, 8),
         max_move_px: 2.5 * ratio.max(1.0),
         min_correlation: options.min_correlation,
-        ..PatchRefineOptions::default()
+        ..PatchMatchOptions::default()
     };
-    let patch_a = patch(pair.ratio_a);
-    let patch_b = patch(pair.ratio_b);
-
-    enum Result1 {
-        Moved(usize, [f64; 2], f64),
-        NoWarp,
-        Kept,
-    }
-    let results: Vec<Result1> = (0..n)
+    let side_a = Side {
+        points: &pa,
+        buckets: &buckets_a,
+        radius: radius_a,
+        ratio: pair.ratio_a,
+        image: image_a,
+        patch: patch(pair.ratio_a),
+    };
+    let side_b = Side {
+        points: &pb,
+        buckets: &buckets_b,
+        radius: radius_b,
+        ratio: pair.ratio_b,
+        image: image_b,
+        patch: patch(pair.ratio_b),
+    };
+    let results: Vec<MatchResult> = (0..n)
         .into_par_iter()
         .map_init(Vec::new, |near, i| {
             // Target = the moved point's image; reference = the anchored one's.
-            let (target_pts, ref_pts, buckets, radius, ratio_t, target, reference, opts) =
-                if pair.anchor_a[i] {
-                    (
-                        &pb,
-                        &pa,
-                        &buckets_b,
-                        radius_b,
-                        pair.ratio_b,
-                        image_b,
-                        image_a,
-                        &patch_b,
-                    )
-                } else {
-                    (
-                        &pa,
-                        &pb,
-                        &buckets_a,
-                        radius_a,
-                        pair.ratio_a,
-                        image_a,
-                        image_b,
-                        &patch_a,
-                    )
-                };
-            buckets.within(target_pts, &target_pts[i], radius, near);
-            if near.len() < options.min_neighbours {
-                return Result1::NoWarp;
-            }
-            let Some(j0) = fit_affine(target_pts, ref_pts, i, near) else {
-                return Result1::NoWarp;
-            };
-            // One robust pass: drop neighbours far from the first fit.
-            let mut residuals: Vec<f64> = near
-                .iter()
-                .map(|&j| {
-                    let pred = j0 * (target_pts[j] - target_pts[i]);
-                    (ref_pts[j] - ref_pts[i] - pred).norm()
-                })
-                .collect();
-            let mut sorted = residuals.clone();
-            sorted.sort_by(f64::total_cmp);
-            let cut = (2.0 * sorted[sorted.len() / 2]).max(ratio_t);
-            let kept: Vec<usize> = near
-                .iter()
-                .zip(residuals.drain(..))
-                .filter(|(_, r)| *r <= cut)
-                .map(|(&j, _)| j)
-                .collect();
-            if kept.len() < options.min_neighbours {
-                return Result1::NoWarp;
-            }
-            let Some(jac) = fit_affine(target_pts, ref_pts, i, &kept) else {
-                return Result1::NoWarp;
-            };
-            if !plausible(&jac) {
-                return Result1::NoWarp;
-            }
-            match refine_observation(reference, ref_pts[i], target, target_pts[i], &jac, opts) {
-                Outcome::Moved(p) => {
-                    let d = (Vector2::new(p[0], p[1]) - target_pts[i]).norm();
-                    Result1::Moved(i, p, d)
-                }
-                _ => Result1::Kept,
+            if pair.anchor_a[i] {
+                refine_match(i, &side_b, &side_a, options, near)
+            } else {
+                refine_match(i, &side_a, &side_b, options, near)
             }
         })
         .collect();
+    apply_results(pair, results)
+}
 
+/// One image of the pair as the stage reads it.
+struct Side<'a> {
+    points: &'a [Vector2<f64>],
+    buckets: &'a Buckets,
+    /// Neighbourhood radius of the affine fit, original pixels.
+    radius: f64,
+    /// Original pixels per network pixel.
+    ratio: f64,
+    image: &'a GrayImage,
+    /// Patch matcher options when this image holds the moved point.
+    patch: PatchMatchOptions,
+}
+
+/// What became of one match.
+enum MatchResult {
+    Moved(usize, [f64; 2], f64),
+    NoWarp,
+    Kept,
+}
+
+/// Refines match `i`, whose moved point is in `target` and anchored point in
+/// `reference`; `near` is scratch space for the neighbour query.
+fn refine_match(
+    i: usize,
+    target: &Side<'_>,
+    reference: &Side<'_>,
+    options: &SubpixelOptions,
+    near: &mut Vec<usize>,
+) -> MatchResult {
+    let (target_pts, ref_pts) = (target.points, reference.points);
+    target
+        .buckets
+        .within(target_pts, &target_pts[i], target.radius, near);
+    if near.len() < options.min_neighbours {
+        return MatchResult::NoWarp;
+    }
+    let Some(j0) = fit_affine(target_pts, ref_pts, i, near) else {
+        return MatchResult::NoWarp;
+    };
+    // One robust pass: drop neighbours far from the first fit.
+    let mut residuals: Vec<f64> = near
+        .iter()
+        .map(|&j| {
+            let pred = j0 * (target_pts[j] - target_pts[i]);
+            (ref_pts[j] - ref_pts[i] - pred).norm()
+        })
+        .collect();
+    let mut sorted = residuals.clone();
+    sorted.sort_by(f64::total_cmp);
+    let cut = (2.0 * sorted[sorted.len() / 2]).max(target.ratio);
+    let kept: Vec<usize> = near
+        .iter()
+        .zip(residuals.drain(..))
+        .filter(|(_, r)| *r <= cut)
+        .map(|(&j, _)| j)
+        .collect();
+    if kept.len() < options.min_neighbours {
+        return MatchResult::NoWarp;
+    }
+    let Some(jac) = fit_affine(target_pts, ref_pts, i, &kept) else {
+        return MatchResult::NoWarp;
+    };
+    if !plausible(&jac) {
+        return MatchResult::NoWarp;
+    }
+    match refine_observation(
+        reference.image,
+        ref_pts[i],
+        target.image,
+        target_pts[i],
+        &jac,
+        &target.patch,
+    ) {
+        PatchOutcome::Moved(p) => {
+            let d = (Vector2::new(p[0], p[1]) - target_pts[i]).norm();
+            MatchResult::Moved(i, p, d)
+        }
+        _ => MatchResult::Kept,
+    }
+}
+
+/// Writes the moved points into `pair` and counts the results.
+fn apply_results(pair: PairPoints<'_>, results: Vec<MatchResult>) -> SubpixelStats {
     let mut stats = SubpixelStats {
-        matches: n,
+        matches: pair.points_a.len(),
         ..SubpixelStats::default()
     };
     let mut total_move = 0.0;
     for r in results {
         match r {
-            Result1::Moved(i, p, d) => {
+            MatchResult::Moved(i, p, d) => {
                 let q = [p[0] as f32, p[1] as f32];
                 if pair.anchor_a[i] {
                     pair.points_b[i] = q;
@@ -308,8 +324,8 @@ pub fn refine_pair_subpixel(
                 stats.moved += 1;
                 total_move += d;
             }
-            Result1::NoWarp => stats.no_local_warp += 1,
-            Result1::Kept => stats.kept += 1,
+            MatchResult::NoWarp => stats.no_local_warp += 1,
+            MatchResult::Kept => stats.kept += 1,
         }
     }
     if stats.moved > 0 {

@@ -14,15 +14,10 @@
 //!   it), linearised at the point's projection (an affine map; the window is small).
 //!   Where the reference is finer than the target (the usual case) each template pixel
 //!   averages a 3×3 sub-grid of its footprint against aliasing.
-//! - **Matching**: zero-normalised cross-correlation at every integer offset within
-//!   `search_radius_px` of the current observation, then Lucas–Kanade (Gauss–Newton
-//!   on translation, with gain and bias of the template) from the best offset.
-//! - **Acceptance**: the template must have texture (standard deviation of at least
-//!   `min_texture_std` grey levels) in two directions (smaller/larger eigenvalue of its
-//!   structure tensor at least `min_isotropy`), the correlation peak must be inside the
-//!   search window, Lucas–Kanade must converge, the final correlation must reach
-//!   `min_correlation` and the move must stay within `max_move_px`. Otherwise the
-//!   observation is kept where it is. Windows that leave either image are skipped.
+//! - **Matching and acceptance**: the patch matcher of [`crate::image::patch`]
+//!   (correlation search, then Lucas–Kanade; texture, isotropy, convergence,
+//!   correlation and move checks). A rejected observation is kept where it is;
+//!   windows that leave either image are skipped.
 //! - **Memory**: images are decoded to 8-bit grey and kept in a cache of at most
 //!   `max_cached_images`; work is grouped by (target, reference) image pairs and the
 //!   observations of one pair are refined in parallel (rayon).
@@ -31,10 +26,9 @@
 //!   the reference sees the surface obliquely the warp's foreshortening is off and
 //!   matches are biased by about 0.1 px (tests/refine_patch.rs measures it).
 //!
-//! Measured with `colmap_scripts/refine_bench.sh` (dense 1440-px connect models of
-//! Herz-Jesus-P8 and fountain-P11): with the patch step the mean reprojection error
-//! after round 2 is about 0.30 px instead of 0.37–0.38 px without, with more
-//! observations kept, so `tiepoint refine` runs it by default.
+//! The patch step runs by default in `tiepoint refine`: it lowers the mean
+//! reprojection error after round 2 and keeps more observations (see
+//! docs/decisions/200-patch-track-refinement-by-default.md).
 //!
 //! Pixel convention: model coordinates are COLMAP's (first pixel centre at 0.5, 0.5);
 //! the pixel of row `r`, column `c` is sampled at `(c + 0.5, r + 0.5)`.
@@ -47,13 +41,15 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use nalgebra::{Matrix2, Matrix4, Vector2, Vector3, Vector4};
+use nalgebra::{Matrix2, Vector2, Vector3};
 use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::colmap::camera_models::CameraModelError;
 use crate::colmap::{Camera, Image, Reconstruction, TrackElement};
 use crate::geometry::Rigid3;
+use crate::image::{refine_observation, GrayImage, PatchMatchOptions, PatchOutcome, ReadError};
+use crate::util::lru::Lru;
 
 use super::TrackRefinement;
 
@@ -108,11 +104,8 @@ impl Default for PatchRefineOptions {
 /// What can go wrong; each variant names the image.
 #[derive(Debug, thiserror::Error)]
 pub enum TrackRefineError {
-    #[error("reading image {path}: {source}")]
-    Image {
-        path: PathBuf,
-        source: image::ImageError,
-    },
+    #[error(transparent)]
+    Image(#[from] ReadError),
     #[error("image {path} is {width}x{height} pixels but its camera {camera_id} is {camera_width}x{camera_height}")]
     ImageSize {
         path: PathBuf,
@@ -133,8 +126,8 @@ pub enum TrackRefineError {
         camera_id: u32,
         source: CameraModelError,
     },
-    #[error("invalid track refinement options: {0}")]
-    InvalidOptions(String),
+    #[error("invalid track refinement option {name}: {value}")]
+    InvalidOption { name: &'static str, value: String },
 }
 
 /// Counts of one pass over the model.
@@ -156,68 +149,6 @@ pub struct PatchRefineStats {
     pub mean_move_px: f64,
     pub median_move_px: f64,
     pub seconds: f64,
-}
-
-/// Why one observation was kept (or that it moved).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Outcome {
-    Moved([f64; 2]),
-    OutsideImage,
-    Textureless,
-    EdgeLike,
-    PeakOnSearchBorder,
-    NotConverged,
-    LowCorrelation,
-    MoveTooLarge,
-}
-
-/// An 8-bit grey image, row major.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GrayImage {
-    pub width: usize,
-    pub height: usize,
-    pub data: Vec<u8>,
-}
-
-impl GrayImage {
-    /// Reads any format of the `image` crate as luminance.
-    pub fn open(path: &Path) -> Result<Self, TrackRefineError> {
-        let img = image::open(path).map_err(|source| TrackRefineError::Image {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let g = img.to_luma8();
-        Ok(Self {
-            width: g.width() as usize,
-            height: g.height() as usize,
-            data: g.into_raw(),
-        })
-    }
-
-    /// Bilinear value at COLMAP pixel coordinates (first pixel centre at 0.5);
-    /// `None` unless all four neighbours are inside.
-    #[inline]
-    pub fn sample(&self, x: f64, y: f64) -> Option<f64> {
-        let xa = x - 0.5;
-        let ya = y - 0.5;
-        let x0 = xa.floor();
-        let y0 = ya.floor();
-        if !(x0 >= 0.0 && y0 >= 0.0) {
-            return None;
-        }
-        let (c, r) = (x0 as usize, y0 as usize);
-        if c + 1 >= self.width || r + 1 >= self.height {
-            return None;
-        }
-        let fx = xa - x0;
-        let fy = ya - y0;
-        let i = r * self.width + c;
-        let v00 = self.data[i] as f64;
-        let v01 = self.data[i + 1] as f64;
-        let v10 = self.data[i + self.width] as f64;
-        let v11 = self.data[i + self.width + 1] as f64;
-        Some((1.0 - fy) * ((1.0 - fx) * v00 + fx * v01) + fy * ((1.0 - fx) * v10 + fx * v11))
-    }
 }
 
 /// A camera of the model with its pose, ready for projection.
@@ -312,211 +243,6 @@ pub fn plane_induced_affine(
         jacobian.set_column(axis, &((plus - minus) / 2.0));
     }
     Ok(Some((centre_in_ref, jacobian)))
-}
-
-/// Refines one observation: `target_xy` in `target` towards agreement with
-/// `reference_xy` in `reference`, `ref_from_target` mapping target pixel offsets to
-/// reference pixel offsets (see [`plane_induced_affine`]).
-pub fn refine_observation(
-    reference: &GrayImage,
-    reference_xy: Vector2<f64>,
-    target: &GrayImage,
-    target_xy: Vector2<f64>,
-    ref_from_target: &Matrix2<f64>,
-    options: &PatchRefineOptions,
-) -> Outcome {
-    let h = options.half_window as i64;
-    let side = (2 * h + 1) as usize;
-    let n = side * side;
-    // Template on the target grid, sampled from the reference image.
-    let scale = ref_from_target.determinant().abs().sqrt();
-    let sub: &[f64] = if scale > 1.2 {
-        &[-1.0 / 3.0, 0.0, 1.0 / 3.0]
-    } else {
-        &[0.0]
-    };
-    let mut template = Vec::with_capacity(n);
-    for dy in -h..=h {
-        for dx in -h..=h {
-            let mut sum = 0.0;
-            for &sy in sub {
-                for &sx in sub {
-                    let q = Vector2::new(dx as f64 + sx, dy as f64 + sy);
-                    let p = reference_xy + ref_from_target * q;
-                    match reference.sample(p.x, p.y) {
-                        Some(v) => sum += v,
-                        None => return Outcome::OutsideImage,
-                    }
-                }
-            }
-            template.push(sum / (sub.len() * sub.len()) as f64);
-        }
-    }
-    let Some((template_norm, template_std)) = normalise(&template) else {
-        return Outcome::Textureless;
-    };
-    if template_std < options.min_texture_std {
-        return Outcome::Textureless;
-    }
-    // Structure tensor of the template (central differences inside).
-    let (mut gxx, mut gxy, mut gyy) = (0.0, 0.0, 0.0);
-    for r in 1..side - 1 {
-        for c in 1..side - 1 {
-            let gx = (template_norm[r * side + c + 1] - template_norm[r * side + c - 1]) / 2.0;
-            let gy = (template_norm[(r + 1) * side + c] - template_norm[(r - 1) * side + c]) / 2.0;
-            gxx += gx * gx;
-            gxy += gx * gy;
-            gyy += gy * gy;
-        }
-    }
-    let tr = gxx + gyy;
-    let disc = ((gxx - gyy).powi(2) + 4.0 * gxy * gxy).sqrt();
-    let (l_max, l_min) = ((tr + disc) / 2.0, (tr - disc) / 2.0);
-    if !(l_max > 0.0) || l_min / l_max < options.min_isotropy {
-        return Outcome::EdgeLike;
-    }
-    // Integer search: the target region sampled once around the observation.
-    let r = options.search_radius_px as i64;
-    let big = (2 * (h + r) + 1) as usize;
-    let mut region = Vec::with_capacity(big * big);
-    for dy in -(h + r)..=(h + r) {
-        for dx in -(h + r)..=(h + r) {
-            match target.sample(target_xy.x + dx as f64, target_xy.y + dy as f64) {
-                Some(v) => region.push(v),
-                None => return Outcome::OutsideImage,
-            }
-        }
-    }
-    let mut best = (f64::NEG_INFINITY, 0i64, 0i64);
-    let mut window = vec![0.0; n];
-    // Zero-normalised correlation in one pass over the region (the template is zero
-    // mean, so the window's mean only enters its variance).
-    let template_sum: f64 = template_norm.iter().sum();
-    let score = |ox: i64, oy: i64| {
-        let (mut sw, mut sww, mut swt) = (0.0, 0.0, 0.0);
-        for wy in 0..side {
-            let start = (wy as i64 + oy + r) as usize * big + (ox + r) as usize;
-            let row = &region[start..start + side];
-            let trow = &template_norm[wy * side..(wy + 1) * side];
-            for (w, t) in row.iter().zip(trow) {
-                sw += w;
-                sww += w * w;
-                swt += w * t;
-            }
-        }
-        let nf = n as f64;
-        let mean = sw / nf;
-        let sxx = sww - sw * mean;
-        if sxx <= 1e-12 {
-            return 0.0;
-        }
-        (swt - mean * template_sum) / (sxx * nf).sqrt()
-    };
-    for oy in -r..=r {
-        for ox in -r..=r {
-            let c = score(ox, oy);
-            if c > best.0 {
-                best = (c, ox, oy);
-            }
-        }
-    }
-    if best.1.abs() == r || best.2.abs() == r {
-        return Outcome::PeakOnSearchBorder;
-    }
-    // Lucas–Kanade: target(x + d + q) ≈ gain · template(q) + bias.
-    let mut d = Vector2::new(best.1 as f64, best.2 as f64);
-    let mut gain = template_std;
-    let mut bias = template.iter().sum::<f64>() / n as f64;
-    let mut converged = false;
-    for _ in 0..30 {
-        let mut jtj = Matrix4::<f64>::zeros();
-        let mut jtr = Vector4::<f64>::zeros();
-        let mut k = 0;
-        for dy in -h..=h {
-            for dx in -h..=h {
-                let x = target_xy.x + d.x + dx as f64;
-                let y = target_xy.y + d.y + dy as f64;
-                let (Some(v), Some(xp), Some(xm), Some(yp), Some(ym)) = (
-                    target.sample(x, y),
-                    target.sample(x + 0.5, y),
-                    target.sample(x - 0.5, y),
-                    target.sample(x, y + 0.5),
-                    target.sample(x, y - 0.5),
-                ) else {
-                    return Outcome::OutsideImage;
-                };
-                let t = template_norm[k];
-                k += 1;
-                let residual = v - gain * t - bias;
-                let j = Vector4::new(xp - xm, yp - ym, -t, -1.0);
-                jtj += j * j.transpose();
-                jtr += j * residual;
-            }
-        }
-        let Some(chol) = jtj.cholesky() else {
-            return Outcome::NotConverged;
-        };
-        let step = -chol.solve(&jtr);
-        d += Vector2::new(step[0], step[1]);
-        gain += step[2];
-        bias += step[3];
-        if !(d.norm() <= options.max_move_px + 1.0) {
-            return Outcome::MoveTooLarge;
-        }
-        if step[0].hypot(step[1]) < 1e-4 {
-            converged = true;
-            break;
-        }
-    }
-    if !converged || !(gain > 0.0) {
-        return Outcome::NotConverged;
-    }
-    if d.norm() > options.max_move_px {
-        return Outcome::MoveTooLarge;
-    }
-    for (k, (dy, dx)) in (-h..=h)
-        .flat_map(|dy| (-h..=h).map(move |dx| (dy, dx)))
-        .enumerate()
-    {
-        match target.sample(target_xy.x + d.x + dx as f64, target_xy.y + d.y + dy as f64) {
-            Some(v) => window[k] = v,
-            None => return Outcome::OutsideImage,
-        }
-    }
-    if correlation(&template_norm, &window) < options.min_correlation {
-        return Outcome::LowCorrelation;
-    }
-    Outcome::Moved([target_xy.x + d.x, target_xy.y + d.y])
-}
-
-/// Zero mean, unit standard deviation copy and the standard deviation; `None` for
-/// a constant patch.
-fn normalise(values: &[f64]) -> Option<(Vec<f64>, f64)> {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-    let std = var.sqrt();
-    if !(std > 1e-9) {
-        return None;
-    }
-    Some((values.iter().map(|v| (v - mean) / std).collect(), std))
-}
-
-/// Zero-normalised cross-correlation of `window` with a normalised template.
-fn correlation(template_norm: &[f64], window: &[f64]) -> f64 {
-    let n = window.len() as f64;
-    let mean = window.iter().sum::<f64>() / n;
-    let mut sxx = 0.0;
-    let mut sxt = 0.0;
-    for (w, t) in window.iter().zip(template_norm) {
-        let w = w - mean;
-        sxx += w * w;
-        sxt += w * t;
-    }
-    if sxx <= 1e-12 {
-        return 0.0;
-    }
-    sxt / (sxx * n).sqrt()
 }
 
 /// Pixels per metre of `point_in_world` in `view` (mean focal length over depth);
@@ -620,53 +346,89 @@ fn plan(
     Ok((tracks, work))
 }
 
-/// A small least-recently-used cache of decoded images.
+/// Decoded images of the model, at most `max_cached_images` at once (least recently
+/// used go first), each checked against its camera's size.
 struct ImageCache<'a> {
     rec: &'a Reconstruction,
     image_path: &'a Path,
-    capacity: usize,
-    images: Vec<(u32, Arc<GrayImage>)>,
+    images: Lru<u32, Arc<GrayImage>>,
 }
 
 impl<'a> ImageCache<'a> {
     fn get(&mut self, image_id: u32) -> Result<Arc<GrayImage>, TrackRefineError> {
-        if let Some(pos) = self.images.iter().position(|(id, _)| *id == image_id) {
-            let entry = self.images.remove(pos);
-            let img = entry.1.clone();
-            self.images.push(entry);
-            return Ok(img);
+        let (rec, image_path) = (self.rec, self.image_path);
+        self.images
+            .get_or_try_insert(image_id, |_| 1, || decode(rec, image_path, image_id))
+    }
+}
+
+/// Reads the image `image_id` of `rec` from `image_path` and checks its size.
+fn decode(
+    rec: &Reconstruction,
+    image_path: &Path,
+    image_id: u32,
+) -> Result<Arc<GrayImage>, TrackRefineError> {
+    let image = rec
+        .images
+        .get(&image_id)
+        .ok_or(TrackRefineError::MissingImage { image_id })?;
+    let camera = rec
+        .cameras
+        .get(&image.camera_id)
+        .ok_or(TrackRefineError::MissingCamera {
+            image_id,
+            camera_id: image.camera_id,
+        })?;
+    let path = image_path.join(&image.name);
+    let img = GrayImage::open(&path)?;
+    if img.width as u64 != camera.width || img.height as u64 != camera.height {
+        return Err(TrackRefineError::ImageSize {
+            path,
+            width: img.width as u32,
+            height: img.height as u32,
+            camera_id: camera.camera_id,
+            camera_width: camera.width,
+            camera_height: camera.height,
+        });
+    }
+    Ok(Arc::new(img))
+}
+
+impl PatchRefineOptions {
+    /// The patch matcher's part of the options.
+    pub fn patch_match(&self) -> PatchMatchOptions {
+        PatchMatchOptions {
+            half_window: self.half_window,
+            search_radius_px: self.search_radius_px,
+            max_move_px: self.max_move_px,
+            min_correlation: self.min_correlation,
+            min_texture_std: self.min_texture_std,
+            min_isotropy: self.min_isotropy,
         }
-        let image = self
-            .rec
-            .images
-            .get(&image_id)
-            .ok_or(TrackRefineError::MissingImage { image_id })?;
-        let camera =
-            self.rec
-                .cameras
-                .get(&image.camera_id)
-                .ok_or(TrackRefineError::MissingCamera {
-                    image_id,
-                    camera_id: image.camera_id,
-                })?;
-        let path = self.image_path.join(&image.name);
-        let img = GrayImage::open(&path)?;
-        if img.width as u64 != camera.width || img.height as u64 != camera.height {
-            return Err(TrackRefineError::ImageSize {
-                path,
-                width: img.width as u32,
-                height: img.height as u32,
-                camera_id: camera.camera_id,
-                camera_width: camera.width,
-                camera_height: camera.height,
-            });
+    }
+
+    /// Checks the options (as COLMAP's `Options::Check`); the error names the first
+    /// option out of range.
+    pub fn check(&self) -> Result<(), TrackRefineError> {
+        let invalid = |name: &'static str, value: String| {
+            Err(TrackRefineError::InvalidOption { name, value })
+        };
+        if self.half_window < 2 {
+            return invalid("half_window", self.half_window.to_string());
         }
-        if self.images.len() >= self.capacity {
-            self.images.remove(0);
+        if self.search_radius_px < 1 {
+            return invalid("search_radius_px", self.search_radius_px.to_string());
         }
-        let img = Arc::new(img);
-        self.images.push((image_id, img.clone()));
-        Ok(img)
+        if self.max_cached_images < 2 {
+            return invalid("max_cached_images", self.max_cached_images.to_string());
+        }
+        if !(self.max_move_px > 0.0) {
+            return invalid("max_move_px", self.max_move_px.to_string());
+        }
+        if !(self.min_correlation > -1.0 && self.min_correlation <= 1.0) {
+            return invalid("min_correlation", self.min_correlation.to_string());
+        }
+        Ok(())
     }
 }
 
@@ -678,14 +440,7 @@ pub fn refine_tracks_on_patches(
     options: &PatchRefineOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<PatchRefineStats, TrackRefineError> {
-    if options.half_window < 2
-        || options.search_radius_px < 1
-        || options.max_cached_images < 2
-        || !(options.max_move_px > 0.0)
-        || !(options.min_correlation > -1.0 && options.min_correlation <= 1.0)
-    {
-        return Err(TrackRefineError::InvalidOptions(format!("{options:?}")));
-    }
+    options.check()?;
     let start = Instant::now();
     let (tracks, work) = plan(rec, options.reference)?;
     let mut stats = PatchRefineStats {
@@ -697,23 +452,46 @@ pub fn refine_tracks_on_patches(
         "{tracks} tracks, {total} observations to refine over {} image pairs",
         work.len()
     ));
+    let results = match_all(rec, image_path, &work, total, options, &start, progress)?;
+    apply_outcomes(rec, results, &mut stats)?;
+    stats.seconds = start.elapsed().as_secs_f64();
+    progress(&format!(
+        "moved {} of {} observations (median {:.3} px); kept: {} outside, {} textureless, {} edge-like, {} peak on border, {} not converged, {} low correlation, {} move too large ({:.1} s)",
+        stats.moved, stats.observations, stats.median_move_px, stats.outside_image,
+        stats.textureless, stats.edge_like, stats.peak_on_search_border, stats.not_converged,
+        stats.low_correlation, stats.move_too_large, stats.seconds
+    ));
+    Ok(stats)
+}
+
+/// Runs the patch matcher on every planned observation (`total` of them), one
+/// (target, reference) image pair at a time, the observations of a pair in parallel.
+fn match_all(
+    rec: &Reconstruction,
+    image_path: &Path,
+    work: &BTreeMap<(u32, u32), Vec<WorkItem>>,
+    total: usize,
+    options: &PatchRefineOptions,
+    start: &Instant,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Vec<(TrackElement, PatchOutcome)>, TrackRefineError> {
+    let patch_options = options.patch_match();
     let mut cache = ImageCache {
         rec,
         image_path,
-        capacity: options.max_cached_images,
-        images: Vec::new(),
+        images: Lru::with_capacity(options.max_cached_images),
     };
-    let mut results: Vec<(TrackElement, Outcome)> = Vec::with_capacity(total);
+    let mut results: Vec<(TrackElement, PatchOutcome)> = Vec::with_capacity(total);
     let mut last_target = None;
     let mut done = 0;
-    for (&(target_id, reference_id), items) in &work {
+    for (&(target_id, reference_id), items) in work {
         let target = cache.get(target_id)?;
         let reference = cache.get(reference_id)?;
-        let out: Vec<(TrackElement, Outcome)> = items
+        let out: Vec<(TrackElement, PatchOutcome)> = items
             .par_iter()
             .map(|item| {
                 let outcome = if item.ref_from_target[(0, 0)].is_nan() {
-                    Outcome::OutsideImage
+                    PatchOutcome::OutsideImage
                 } else {
                     refine_observation(
                         &reference,
@@ -721,7 +499,7 @@ pub fn refine_tracks_on_patches(
                         &target,
                         item.target_xy,
                         &item.ref_from_target,
-                        options,
+                        &patch_options,
                     )
                 };
                 (item.target, outcome)
@@ -737,12 +515,20 @@ pub fn refine_tracks_on_patches(
             ));
         }
     }
-    drop(cache);
+    Ok(results)
+}
+
+/// Moves the observations that moved and counts every outcome into `stats`.
+fn apply_outcomes(
+    rec: &mut Reconstruction,
+    results: Vec<(TrackElement, PatchOutcome)>,
+    stats: &mut PatchRefineStats,
+) -> Result<(), TrackRefineError> {
     let mut moves = Vec::new();
     for (el, outcome) in results {
         stats.observations += 1;
         match outcome {
-            Outcome::Moved(xy) => {
+            PatchOutcome::Moved(xy) => {
                 let p = &mut rec
                     .images
                     .get_mut(&el.image_id)
@@ -754,13 +540,13 @@ pub fn refine_tracks_on_patches(
                 p.xy = xy;
                 stats.moved += 1;
             }
-            Outcome::OutsideImage => stats.outside_image += 1,
-            Outcome::Textureless => stats.textureless += 1,
-            Outcome::EdgeLike => stats.edge_like += 1,
-            Outcome::PeakOnSearchBorder => stats.peak_on_search_border += 1,
-            Outcome::NotConverged => stats.not_converged += 1,
-            Outcome::LowCorrelation => stats.low_correlation += 1,
-            Outcome::MoveTooLarge => stats.move_too_large += 1,
+            PatchOutcome::OutsideImage => stats.outside_image += 1,
+            PatchOutcome::Textureless => stats.textureless += 1,
+            PatchOutcome::EdgeLike => stats.edge_like += 1,
+            PatchOutcome::PeakOnSearchBorder => stats.peak_on_search_border += 1,
+            PatchOutcome::NotConverged => stats.not_converged += 1,
+            PatchOutcome::LowCorrelation => stats.low_correlation += 1,
+            PatchOutcome::MoveTooLarge => stats.move_too_large += 1,
         }
     }
     if !moves.is_empty() {
@@ -768,14 +554,7 @@ pub fn refine_tracks_on_patches(
         moves.sort_by(f64::total_cmp);
         stats.median_move_px = moves[moves.len() / 2];
     }
-    stats.seconds = start.elapsed().as_secs_f64();
-    progress(&format!(
-        "moved {} of {} observations (median {:.3} px); kept: {} outside, {} textureless, {} edge-like, {} peak on border, {} not converged, {} low correlation, {} move too large ({:.1} s)",
-        stats.moved, stats.observations, stats.median_move_px, stats.outside_image,
-        stats.textureless, stats.edge_like, stats.peak_on_search_border, stats.not_converged,
-        stats.low_correlation, stats.move_too_large, stats.seconds
-    ));
-    Ok(stats)
+    Ok(())
 }
 
 /// [`refine_tracks_on_patches`] as a [`TrackRefinement`] step; keeps the statistics
