@@ -1,5 +1,5 @@
 //! `tiepoint prune_pairs`: writes a copy of a COLMAP database without the verified
-//! pairs that a model contradicts ([`crate::refine::pairs`]), for a second `colmap
+//! pairs that a model contradicts ([`crate::refine::pair_check`]), for a second `colmap
 //! mapper` run.
 //!
 //! The input database and model are only read. The copy is written with SQLite's
@@ -9,7 +9,7 @@
 //! one model and whose verified matches are contradicted or missing gets, in the same
 //! transaction, its raw matches within PX of the model's epipolar lines as verified
 //! matches instead, when at least `--reverify_min_matches` are
-//! ([`crate::refine::pairs::model_consistent_matches`]). An existing output file is
+//! ([`crate::refine::pair_check::model_consistent_matches`]). An existing output file is
 //! refused unless `--overwrite`.
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -22,7 +22,7 @@ use crate::colmap::database::TwoViewGeometry;
 use crate::colmap::database::{image_ids_to_pair_id, Database, OpenOptions};
 use crate::colmap::model::read_model;
 use crate::colmap::Reconstruction;
-use crate::refine::pairs::{check_pairs, model_consistent_matches, PairCheck};
+use crate::refine::pair_check::{check_pairs, model_consistent_matches, PairCheck};
 
 const EXAMPLES: &str = "\
 Examples:

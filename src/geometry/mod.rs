@@ -11,6 +11,7 @@ pub mod rigid3;
 pub mod similarity;
 pub mod triangulation;
 pub mod two_view;
+pub mod verify;
 
 pub use rigid3::Rigid3;
 pub use similarity::Sim3;

@@ -27,7 +27,7 @@
 //! the cameras of the previous round). [`track`] holds the patch-based refiner.
 pub mod ba;
 pub mod filter;
-pub mod pairs;
+pub mod pair_check;
 pub mod track;
 
 use serde::Serialize;
@@ -82,6 +82,25 @@ impl Default for RefineOptions {
     }
 }
 
+impl RefineOptions {
+    /// Checks the options (as COLMAP's `Options::Check`): at least one round, every
+    /// threshold a positive number of pixels, and the bundle adjustment's options.
+    pub fn check(&self) -> Result<(), RefineError> {
+        if self.thresholds_px.is_empty() {
+            return Err(RefineError::NoRounds);
+        }
+        if let Some(&value) = self
+            .thresholds_px
+            .iter()
+            .find(|t| !(t.is_finite() && **t > 0.0))
+        {
+            return Err(RefineError::InvalidThreshold { value });
+        }
+        self.ba.check()?;
+        Ok(())
+    }
+}
+
 /// What can go wrong refining; each variant names the item.
 #[derive(Debug, thiserror::Error)]
 pub enum RefineError {
@@ -98,8 +117,10 @@ pub enum RefineError {
         camera_id: u32,
         source: CameraModelError,
     },
-    #[error("refinement thresholds: {0}")]
-    InvalidThresholds(String),
+    #[error("refinement thresholds: at least one round is needed")]
+    NoRounds,
+    #[error("refinement thresholds: {value} is not a positive number of pixels")]
+    InvalidThreshold { value: f64 },
     #[error("track refinement '{name}': {source}")]
     TrackRefinement {
         name: String,
@@ -214,21 +235,7 @@ pub fn refine(
     track_refinement: Option<&dyn TrackRefinement>,
     progress: &mut dyn FnMut(&str),
 ) -> Result<RefineReport, RefineError> {
-    if options.thresholds_px.is_empty() {
-        return Err(RefineError::InvalidThresholds(
-            "at least one round is needed".into(),
-        ));
-    }
-    if let Some(t) = options
-        .thresholds_px
-        .iter()
-        .find(|t| !(t.is_finite() && **t > 0.0))
-    {
-        return Err(RefineError::InvalidThresholds(format!(
-            "{t} is not a positive number of pixels"
-        )));
-    }
-    options.ba.check()?;
+    options.check()?;
     let input = ModelFigures::of(rec)?;
     progress(&format!(
         "input: {} images, {} 3D points, {} observations, mean reprojection error {:.4} px",

@@ -36,7 +36,7 @@ use crate::colmap::database::{
 use crate::colmap::Reconstruction;
 use crate::geometry::rigid3::Rigid3;
 use crate::geometry::two_view::essential_from_pose;
-use crate::tracks::writer::flat;
+use crate::geometry::verify::row_major;
 
 /// The verdict on one pair.
 #[derive(Debug, Clone, PartialEq)]
@@ -195,7 +195,7 @@ pub fn model_consistent_matches(
     let e = essential_from_pose(&unit);
     let (qvec, tvec) = unit.to_colmap();
     let mut geometry = TwoViewGeometry::from_inliers(TwoViewConfig::Calibrated, inliers);
-    geometry.e = Some(flat(&e));
+    geometry.e = Some(row_major(&e));
     geometry.cam2_from_cam1 = Some(RelativePose { qvec, tvec });
     Ok(Some(geometry))
 }
