@@ -2,27 +2,16 @@
 //! pairs that a model contradicts ([`crate::refine::pair_check`]), for a second `colmap
 //! mapper` run.
 //!
-//! The input database and model are only read. The copy is written with SQLite's
-//! `VACUUM INTO` (so a database in WAL mode is copied whole), then the contradicted
-//! pairs' `two_view_geometries` rows are deleted in one transaction; their raw
-//! `matches` rows stay. With `--reverify_max_error PX` a pair whose two images are in
-//! one model and whose verified matches are contradicted or missing gets, in the same
-//! transaction, its raw matches within PX of the model's epipolar lines as verified
-//! matches instead, when at least `--reverify_min_matches` are
-//! ([`crate::refine::pair_check::model_consistent_matches`]). An existing output file is
-//! refused unless `--overwrite`.
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+//! The work is the library's ([`crate::refine::prune`]): this file turns the
+//! arguments into [`PruneOptions`], runs it and prints what it did.
+use std::path::PathBuf;
 
-use anyhow::{bail, Context};
 use clap::Args;
 
 use super::Outcome;
-use crate::colmap::database::TwoViewGeometry;
-use crate::colmap::database::{image_ids_to_pair_id, Database, OpenOptions};
-use crate::colmap::model::read_model;
-use crate::colmap::Reconstruction;
-use crate::refine::pair_check::{check_pairs, model_consistent_matches, PairCheck};
+// The demo reads model folders through this path.
+pub use crate::refine::prune::model_folders;
+use crate::refine::prune::{prune, PruneOptions};
 
 const EXAMPLES: &str = "\
 Examples:
@@ -83,278 +72,42 @@ pub struct PruneArgs {
     pub overwrite: bool,
 }
 
-/// A pair given new verified matches by re-verification.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Reverified {
-    pub image_id1: u32,
-    pub image_id2: u32,
-    pub num_raw: usize,
-    pub geometry: TwoViewGeometry,
-}
-
-/// What one run did.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PruneReport {
-    pub models: usize,
-    pub checked: usize,
-    pub dropped: Vec<PairCheck>,
-    pub reverified: Vec<Reverified>,
-}
-
-fn is_model(dir: &Path) -> bool {
-    ["cameras.bin", "cameras.txt"]
-        .iter()
-        .any(|f| dir.join(f).is_file())
-}
-
-/// The model folders at `path`: the folder itself when it holds a model, else its
-/// sub-folders that do (sorted); empty when there are none or `path` is no folder.
-pub fn model_folders(path: &Path) -> Vec<PathBuf> {
-    if is_model(path) {
-        return vec![path.to_path_buf()];
-    }
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(path)
-        .map(|rd| {
-            rd.filter_map(|e| e.ok())
-                .map(|e| e.path())
-                .filter(|p| p.is_dir() && is_model(p))
-                .collect()
-        })
-        .unwrap_or_default();
-    dirs.sort();
-    dirs
-}
-
-/// The models at `path` ([`model_folders`]), read.
-pub fn read_models(path: &Path) -> anyhow::Result<Vec<(PathBuf, Reconstruction)>> {
-    if !path.is_dir() {
-        bail!("model folder {} does not exist", path.display());
-    }
-    let dirs = model_folders(path);
-    if dirs.is_empty() {
-        bail!(
-            "{}: no model (cameras.bin or cameras.txt) in the folder or its sub-folders",
-            path.display()
-        );
-    }
-    dirs.into_iter()
-        .map(|d| {
-            let rec = read_model(&d).with_context(|| format!("reading model {}", d.display()))?;
-            Ok((d, rec))
-        })
-        .collect()
-}
-
-/// Checks the database's pairs against the models and writes the pruned copy.
-pub fn prune(args: &PruneArgs) -> anyhow::Result<PruneReport> {
-    if !(args.max_error > 0.0) {
-        bail!(
-            "--max_error must be a positive number of pixels, got {}",
-            args.max_error
-        );
-    }
-    if let Some(e) = args.reverify_max_error {
-        if !(e > 0.0) {
-            bail!("--reverify_max_error must be a positive number of pixels, got {e}");
+impl PruneArgs {
+    /// The library's options for these arguments.
+    pub fn options(&self) -> PruneOptions {
+        PruneOptions {
+            database_path: self.database_path.clone(),
+            input_path: self.input_path.clone(),
+            output_path: self.output_path.clone(),
+            max_error_px: self.max_error,
+            reverify_max_error_px: self.reverify_max_error,
+            reverify_min_matches: self.reverify_min_matches,
+            overwrite: self.overwrite,
         }
-    }
-    if !args.database_path.is_file() {
-        bail!("database {} does not exist", args.database_path.display());
-    }
-    if args.output_path.exists() {
-        if !args.overwrite {
-            bail!(
-                "{} exists; pass --overwrite to replace it",
-                args.output_path.display()
-            );
-        }
-        if same_file(&args.output_path, &args.database_path) {
-            bail!(
-                "--output_path {} is the input database; write the copy elsewhere",
-                args.output_path.display()
-            );
-        }
-    }
-    let models = read_models(&args.input_path)?;
-    let input = super::refine::open_read_only(&args.database_path)?;
-    let names: BTreeMap<u32, String> = input
-        .images()
-        .with_context(|| format!("reading images of {}", args.database_path.display()))?
-        .into_iter()
-        .map(|r| (r.image_id, r.name))
-        .collect();
-    for (dir, rec) in &models {
-        for im in rec.images.values() {
-            if names.get(&im.image_id) != Some(&im.name) {
-                bail!(
-                    "model {}: image {} ({}) is not image {} of database {}",
-                    dir.display(),
-                    im.image_id,
-                    im.name,
-                    im.image_id,
-                    args.database_path.display()
-                );
-            }
-        }
-    }
-    let geometries = input.all_two_view_geometries().with_context(|| {
-        format!(
-            "reading two_view_geometries of {}",
-            args.database_path.display()
-        )
-    })?;
-    // Only registered images' keypoints are looked at.
-    let registered: std::collections::BTreeSet<u32> = models
-        .iter()
-        .flat_map(|(_, rec)| rec.images.keys().copied())
-        .collect();
-    let mut keypoints = BTreeMap::new();
-    for &id in &registered {
-        if let Some(k) = input.keypoints(id).with_context(|| {
-            format!(
-                "reading keypoints of image {id} of {}",
-                args.database_path.display()
-            )
-        })? {
-            keypoints.insert(id, k);
-        }
-    }
-    let mut checked = 0;
-    let mut dropped = Vec::new();
-    for (dir, rec) in &models {
-        let checks = check_pairs(rec, &geometries, &keypoints)
-            .with_context(|| format!("checking pairs against model {}", dir.display()))?;
-        checked += checks.len();
-        dropped.extend(
-            checks
-                .into_iter()
-                .filter(|c| !(c.median_error_px <= args.max_error)),
-        );
-    }
-    dropped.sort_by_key(|c| (c.image_id1, c.image_id2));
-    dropped.dedup_by_key(|c| (c.image_id1, c.image_id2));
-
-    let mut reverified = Vec::new();
-    if let Some(max_error) = args.reverify_max_error {
-        let dropped_pairs: std::collections::BTreeSet<(u32, u32)> =
-            dropped.iter().map(|c| (c.image_id1, c.image_id2)).collect();
-        let verified: std::collections::BTreeSet<(u32, u32)> = geometries
-            .iter()
-            .filter(|(pair, g)| !g.inlier_matches.is_empty() && !dropped_pairs.contains(pair))
-            .map(|(pair, _)| *pair)
-            .collect();
-        let raw = input
-            .all_matches()
-            .with_context(|| format!("reading matches of {}", args.database_path.display()))?;
-        for ((a, b), matches) in raw {
-            if verified.contains(&(a, b)) || !registered.contains(&a) || !registered.contains(&b) {
-                continue;
-            }
-            let Some((dir, rec)) = models
-                .iter()
-                .find(|(_, rec)| rec.images.contains_key(&a) && rec.images.contains_key(&b))
-            else {
-                continue;
-            };
-            let geometry = model_consistent_matches(rec, a, b, &matches, &keypoints, max_error)
-                .with_context(|| format!("re-verifying pairs on model {}", dir.display()))?;
-            if let Some(geometry) = geometry {
-                if geometry.inlier_matches.len() >= args.reverify_min_matches {
-                    reverified.push(Reverified {
-                        image_id1: a,
-                        image_id2: b,
-                        num_raw: matches.len(),
-                        geometry,
-                    });
-                }
-            }
-        }
-    }
-
-    // Copy whole (WAL included) to a temporary file beside the output, prune, rename.
-    let parent = args
-        .output_path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let tmp = tempfile::Builder::new()
-        .prefix(".tiepoint_prune")
-        .suffix(".db")
-        .tempfile_in(parent)
-        .with_context(|| format!("creating a temporary file in {}", parent.display()))?
-        .into_temp_path();
-    std::fs::remove_file(&tmp).ok();
-    input
-        .conn()
-        .execute("VACUUM INTO ?1", [tmp.to_string_lossy().as_ref()])
-        .with_context(|| {
-            format!(
-                "copying {} to {}",
-                args.database_path.display(),
-                tmp.display()
-            )
-        })?;
-    drop(input);
-    {
-        let mut out = Database::open_with(&tmp, &OpenOptions::default())
-            .with_context(|| format!("opening the copy {}", tmp.display()))?;
-        let written = (|| -> anyhow::Result<()> {
-            // Rolled back on drop unless committed.
-            let mut writer = out.writer(true)?;
-            {
-                let mut stmt = writer
-                    .database()
-                    .conn()
-                    .prepare("DELETE FROM two_view_geometries WHERE pair_id = ?1")?;
-                for c in &dropped {
-                    stmt.execute([image_ids_to_pair_id(c.image_id1, c.image_id2) as i64])?;
-                }
-            }
-            for r in &reverified {
-                writer.write_two_view_geometry(r.image_id1, r.image_id2, &r.geometry)?;
-            }
-            writer.commit()?;
-            Ok(())
-        })();
-        written.with_context(|| format!("pruning the copy {}", tmp.display()))?;
-    }
-    tmp.persist(&args.output_path)
-        .with_context(|| format!("writing {}", args.output_path.display()))?;
-    for c in &dropped {
-        eprintln!(
-            "prune_pairs: dropped {} - {} ({} verified matches, median epipolar distance {:.1} px)",
-            names.get(&c.image_id1).map_or("?", String::as_str),
-            names.get(&c.image_id2).map_or("?", String::as_str),
-            c.num_matches,
-            c.median_error_px
-        );
-    }
-    for r in &reverified {
-        eprintln!(
-            "prune_pairs: re-verified {} - {}: {} of {} raw matches on the model's epipolar lines",
-            names.get(&r.image_id1).map_or("?", String::as_str),
-            names.get(&r.image_id2).map_or("?", String::as_str),
-            r.geometry.inlier_matches.len(),
-            r.num_raw
-        );
-    }
-    Ok(PruneReport {
-        models: models.len(),
-        checked,
-        dropped,
-        reverified,
-    })
-}
-
-fn same_file(a: &Path, b: &Path) -> bool {
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(x), Ok(y)) => x == y,
-        _ => false,
     }
 }
 
 pub fn run(args: PruneArgs) -> anyhow::Result<Outcome> {
-    let report = prune(&args)?;
+    let report = prune(&args.options())?;
+    let name = |id: &u32| report.names.get(id).map_or("?", String::as_str);
+    for c in &report.dropped {
+        eprintln!(
+            "prune_pairs: dropped {} - {} ({} verified matches, median epipolar distance {:.1} px)",
+            name(&c.image_id1),
+            name(&c.image_id2),
+            c.num_matches,
+            c.median_error_px
+        );
+    }
+    for r in &report.reverified {
+        eprintln!(
+            "prune_pairs: re-verified {} - {}: {} of {} raw matches on the model's epipolar lines",
+            name(&r.image_id1),
+            name(&r.image_id2),
+            r.geometry.inlier_matches.len(),
+            r.num_raw
+        );
+    }
     let reverified = match args.reverify_max_error {
         Some(e) => format!(
             ", {} re-verified (raw matches within {e} px)",

@@ -206,6 +206,14 @@ impl Database {
         Self::from_connection(conn, path, &options)
     }
 
+    /// Copies the whole database (a WAL included) to the new file `to`, with SQLite's
+    /// `VACUUM INTO`.
+    pub fn copy_to(&self, to: &Path) -> rusqlite::Result<()> {
+        self.conn
+            .execute("VACUUM INTO ?1", [to.to_string_lossy().as_ref()])
+            .map(|_| ())
+    }
+
     /// Opens `path` if it exists, else creates it. An existing SQLite file without any
     /// table (e.g. an empty file) receives COLMAP 3.8's tables.
     pub fn open_or_create(path: impl AsRef<Path>) -> Result<Self> {

@@ -684,4 +684,19 @@ impl<'a> Writer<'a> {
             format!("two-view geometry of images {image_id1} and {image_id2} exists")
         }))
     }
+
+    /// Removes the `two_view_geometries` rows of `pairs` (their `matches` rows stay);
+    /// returns how many rows went.
+    pub fn delete_two_view_geometries(&mut self, pairs: &[(u32, u32)]) -> Result<usize> {
+        let mut removed = 0;
+        for &(image_id1, image_id2) in pairs {
+            let pair_id = pair_id_sql(image_ids_to_pair_id(image_id1, image_id2));
+            removed += self.execute(
+                "DELETE FROM two_view_geometries WHERE pair_id = ?1",
+                &[&pair_id],
+                "deleting two_view_geometries",
+            )?;
+        }
+        Ok(removed)
+    }
 }
