@@ -27,7 +27,6 @@ use std::time::Instant;
 use tiepoint::colmap::model::{read_model, write_model, ModelFormat};
 use tiepoint::colmap::Reconstruction;
 use tiepoint::geometry::similarity::umeyama;
-use tiepoint::geometry::Rigid3;
 use tiepoint::refine::ba::{bundle_adjust, BaOptions, LossFunction};
 use tiepoint::refine::ModelFigures;
 use tiepoint::synthetic::{Scene, SceneOptions};
@@ -45,7 +44,7 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
 fn perturb(rec: &mut Reconstruction, seed: u64, extent: f64) {
     let mut rng = Rng::new(seed);
     for image in rec.images.values_mut() {
-        let pose = Rigid3::from_colmap(image.qvec, image.tvec);
+        let pose = image.cam_from_world();
         let centre = pose.camera_center_in_world()
             + nalgebra::Vector3::new(
                 rng.range(-0.2, 0.2),
@@ -68,8 +67,7 @@ fn perturb(rec: &mut Reconstruction, seed: u64, extent: f64) {
 }
 
 fn centre_error(model: &Reconstruction, gt: &Reconstruction) -> f64 {
-    let centre =
-        |i: &tiepoint::colmap::Image| Rigid3::from_colmap(i.qvec, i.tvec).camera_center_in_world();
+    let centre = |i: &tiepoint::colmap::Image| i.cam_from_world().camera_center_in_world();
     let (a, b): (Vec<_>, Vec<_>) = model
         .images
         .values()
@@ -191,7 +189,7 @@ fn main() {
             let centres: Vec<_> = rec
                 .images
                 .values()
-                .map(|i| Rigid3::from_colmap(i.qvec, i.tvec).camera_center_in_world())
+                .map(|i| i.cam_from_world().camera_center_in_world())
                 .collect();
             let mean = centres
                 .iter()

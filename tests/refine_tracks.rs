@@ -185,7 +185,7 @@ impl tiepoint::refine::TrackRefinement for SnapToProjection {
             for el in &point.track {
                 let image = &rec.images[&el.image_id];
                 let camera = &rec.cameras[&image.camera_id];
-                let pose = tiepoint::geometry::Rigid3::from_colmap(image.qvec, image.tvec);
+                let pose = image.cam_from_world();
                 let p = pose.transform_point(&Vector3::from(point.xyz));
                 let xy = camera
                     .model

@@ -22,7 +22,6 @@ use std::time::{Duration, Instant};
 use ba_support::{add_outliers, refine_command, refine_inputs};
 use tiepoint::colmap::model::read_model;
 use tiepoint::colmap::Reconstruction;
-use tiepoint::geometry::Rigid3;
 use tiepoint::synthetic::{Scene, SceneOptions};
 
 fn scene(seed: u64, num_ground_images: usize, points: usize) -> Scene {
@@ -87,8 +86,8 @@ fn assert_like(got_dir: &Path, want: &Reconstruction, what: &str) {
             .unwrap_or_else(|| panic!("{what}: image {id} missing"));
         assert_eq!(g.name, w.name, "{what}: image {id}");
         let (cg, cw) = (
-            Rigid3::from_colmap(g.qvec, g.tvec).camera_center_in_world(),
-            Rigid3::from_colmap(w.qvec, w.tvec).camera_center_in_world(),
+            g.cam_from_world().camera_center_in_world(),
+            w.cam_from_world().camera_center_in_world(),
         );
         assert!(
             (cg - cw).norm() < 1e-6 * (1.0 + cw.norm()),

@@ -433,7 +433,7 @@ fn colmap_model_converter_reads_the_gt_model() {
             .values()
             .find(|i| i.name == cam.name)
             .expect("image by name");
-        let pose = tiepoint::geometry::rigid3::Rigid3::from_colmap(image.qvec, image.tvec);
+        let pose = image.cam_from_world();
         let dc = (pose.camera_center_in_world() - cam.center_in_world()).norm();
         assert!(dc < 1e-6, "{}: centre off by {dc}", cam.name);
         let c = &model.cameras[&image.camera_id];

@@ -353,7 +353,7 @@ pub fn from_reconstruction(path: &Path, model: &Reconstruction) -> Result<Ground
         check_calibration(path, &image.name, &k)?;
         let gt = GtCamera {
             name: image.name.clone(),
-            cam_from_world: Rigid3::from_colmap(image.qvec, image.tvec),
+            cam_from_world: image.cam_from_world(),
             calibration: k,
             size: Some([camera.width, camera.height]),
             colmap_camera: Some((camera.model, camera.params.clone())),

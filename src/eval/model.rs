@@ -18,7 +18,7 @@ use crate::colmap::stats::ModelStats;
 use crate::colmap::Reconstruction;
 use crate::geometry::rigid3::rotation_angle_between_deg;
 use crate::geometry::similarity::{umeyama, SimilarityError};
-use crate::geometry::{Rigid3, Sim3};
+use crate::geometry::Sim3;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModelEvalError {
@@ -119,7 +119,7 @@ fn matched_centres(
         .values()
         .filter_map(|image| {
             let gt_camera = gt.cameras.get(&image.name)?;
-            let pose = Rigid3::from_colmap(image.qvec, image.tvec);
+            let pose = image.cam_from_world();
             Some((pose.camera_center_in_world(), gt_camera.center_in_world()))
         })
         .unzip()
@@ -138,7 +138,7 @@ pub fn evaluate_model(
             without_gt.push(image.name.clone());
             continue;
         };
-        let cam_from_model = Rigid3::from_colmap(image.qvec, image.tvec);
+        let cam_from_model = image.cam_from_world();
         let centre_in_gt = alignment.transform_point(&cam_from_model.camera_center_in_world());
         let position_error = (centre_in_gt - gt_camera.center_in_world()).norm();
         let rotation_in_gt = cam_from_model.rotation_matrix() * alignment.rotation.transpose();

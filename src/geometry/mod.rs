@@ -7,6 +7,7 @@
 //! COLMAP's files. Points called `normalized` are camera-plane coordinates
 //! (`K^-1 x`, z = 1); points called `px` are pixels, whatever convention the caller
 //! uses consistently for both images.
+pub mod image_pose;
 pub mod rigid3;
 pub mod similarity;
 pub mod triangulation;

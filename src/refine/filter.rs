@@ -26,7 +26,6 @@ use nalgebra::{Matrix3, Matrix3x4, Vector3};
 use rayon::prelude::*;
 
 use crate::colmap::{Reconstruction, TrackElement};
-use crate::geometry::Rigid3;
 
 use super::RefineError;
 
@@ -58,7 +57,7 @@ pub fn observation_error(
             point2d_idx,
         })?
         .xy;
-    let pose = Rigid3::from_colmap(image.qvec, image.tvec);
+    let pose = image.cam_from_world();
     let p = pose.transform_point(xyz);
     if p.z < f64::EPSILON {
         return Ok(None);
@@ -226,7 +225,7 @@ pub fn triangulate_track(
                 camera_id: camera.camera_id,
                 source,
             })?;
-        let pose = Rigid3::from_colmap(image.qvec, image.tvec);
+        let pose = image.cam_from_world();
         let r: Matrix3<f64> = pose.rotation_matrix();
         let mut p = Matrix3x4::zeros();
         p.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
@@ -325,7 +324,7 @@ fn merge_candidates(
             if grid.is_empty() {
                 return Ok(found);
             }
-            let pose = Rigid3::from_colmap(image.qvec, image.tvec);
+            let pose = image.cam_from_world();
             let rotation = pose.rotation_matrix();
             for (id, xyz) in &points {
                 let pc = rotation * xyz + pose.translation;

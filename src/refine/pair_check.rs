@@ -101,8 +101,8 @@ pub fn pair_epipolar_distances(
             })
     };
     let (f1, f2) = (focal(c1)?, focal(c2)?);
-    let cam1 = Rigid3::from_colmap(im1.qvec, im1.tvec);
-    let cam2 = Rigid3::from_colmap(im2.qvec, im2.tvec);
+    let cam1 = im1.cam_from_world();
+    let cam2 = im2.cam_from_world();
     let rel = cam2.compose(&cam1.inverse());
     let e = essential_from_pose(&rel);
     let normalised = |c: &crate::colmap::Camera, k: &Keypoints, image_id: u32, index: u32| {

@@ -9,7 +9,6 @@ use tiepoint::colmap::database::Database;
 use tiepoint::colmap::model::{write_model, ModelFormat};
 use tiepoint::colmap::Reconstruction;
 use tiepoint::geometry::similarity::umeyama;
-use tiepoint::geometry::Rigid3;
 use tiepoint::synthetic::database::{write_scene_database, SceneDatabaseOptions};
 use tiepoint::synthetic::{Scene, SceneOptions};
 use tiepoint::util::rng::Rng;
@@ -32,7 +31,7 @@ pub fn scene(sigma: f64, seed: u64) -> Scene {
 pub fn perturb(rec: &mut Reconstruction, seed: u64, rot_deg: f64, centre_m: f64, point_m: f64) {
     let mut rng = Rng::new(seed);
     for image in rec.images.values_mut() {
-        let pose = Rigid3::from_colmap(image.qvec, image.tvec);
+        let pose = image.cam_from_world();
         let centre = pose.camera_center_in_world()
             + Vector3::new(
                 rng.range(-centre_m, centre_m),
@@ -57,7 +56,7 @@ pub fn perturb(rec: &mut Reconstruction, seed: u64, rot_deg: f64, centre_m: f64,
 fn centres(rec: &Reconstruction) -> Vec<Vector3<f64>> {
     rec.images
         .values()
-        .map(|i| Rigid3::from_colmap(i.qvec, i.tvec).camera_center_in_world())
+        .map(|i| i.cam_from_world().camera_center_in_world())
         .collect()
 }
 
