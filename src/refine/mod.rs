@@ -27,7 +27,10 @@
 //! the cameras of the previous round). [`track`] holds the patch-based refiner.
 pub mod ba;
 pub mod filter;
+pub mod inputs;
+pub mod job;
 pub mod pair_check;
+pub mod prune;
 pub mod track;
 
 use serde::Serialize;
@@ -65,8 +68,8 @@ pub struct RefineOptions {
     /// Merge 3D points whose tracks agree. Default: true.
     pub merge_tracks: bool,
     /// Run the track refinement step before every round, not only the first.
-    /// Default: false (on Herz-Jesus-P8 a second pass lowered the final mean
-    /// reprojection error by about 1 % for a third more time).
+    /// Default: false (a second pass gains little for its time; see
+    /// docs/decisions/202-track-refinement-passes-and-radius.md).
     pub track_refinement_every_round: bool,
 }
 

@@ -53,12 +53,16 @@ use crate::util::lru::Lru;
 
 use super::TrackRefinement;
 
-/// How the reference observation of a track is chosen.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+/// How the reference observation of a track is chosen (pixels per metre: mean
+/// focal length over depth; the median is the lower median). The variant docs are
+/// the CLI's help (`--patch_reference finest|median`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 pub enum ReferenceRule {
-    /// The observation with the most pixels per metre (focal length / depth).
+    /// The observation with the most pixels per metre.
+    #[value(name = "finest")]
     FinestScale,
-    /// The observation of median pixels per metre (lower median).
+    /// The observation of median pixels per metre.
+    #[value(name = "median")]
     MedianScale,
 }
 
@@ -68,9 +72,8 @@ pub struct PatchRefineOptions {
     /// Template half size in target pixels (window `2h+1`). Default: 7.
     pub half_window: usize,
     /// Integer search radius around the current observation, pixels. Default: 5
-    /// (the matcher is good to about 1 px at 1440 px, 2–3 px in a 3072-px original;
-    /// on Herz-Jesus-P8, 5 moved more observations than 3 and gave a lower mean
-    /// reprojection error).
+    /// (the matcher is good to 2–3 px of a 3072-px original; see
+    /// docs/decisions/202-track-refinement-passes-and-radius.md).
     pub search_radius_px: usize,
     /// Largest accepted move, pixels. Default: 5.0.
     pub max_move_px: f64,
@@ -169,7 +172,7 @@ impl<'a> View<'a> {
             })?;
         Ok(Self {
             camera,
-            cam_from_world: Rigid3::from_colmap(image.qvec, image.tvec),
+            cam_from_world: image.cam_from_world(),
         })
     }
 

@@ -31,12 +31,15 @@ pub mod binary;
 pub mod ply;
 pub mod text;
 
-/// The two layouts of a sparse model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The two layouts of a sparse model. The variant docs are the CLI's help
+/// (`--output_type BIN|TXT`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ModelFormat {
-    /// `cameras.bin`, `images.bin`, `points3D.bin`.
+    /// cameras.bin, images.bin, points3D.bin (COLMAP 3.8 binary).
+    #[value(name = "BIN", alias = "bin")]
     Binary,
-    /// `cameras.txt`, `images.txt`, `points3D.txt`.
+    /// cameras.txt, images.txt, points3D.txt (COLMAP text).
+    #[value(name = "TXT", alias = "txt")]
     Text,
 }
 

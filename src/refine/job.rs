@@ -1,0 +1,308 @@
+//! The refinement job behind `tiepoint refine`: read a model, check it against its
+//! database and images ([`super::inputs`]), refine it ([`super::refine`], with the
+//! patch track refinement unless off), write the refined model as a new folder and,
+//! on request, the statistics as JSON.
+//!
+//! Decided: the input model is never modified and the output folder must differ from
+//! it; an output folder that is not empty, or an existing statistics file, is only
+//! replaced with `overwrite`. Nothing is written when a check fails.
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::colmap::database::{Database, DatabaseError};
+use crate::colmap::model::{read_model, write_model, ModelError, ModelFormat};
+use crate::colmap::Reconstruction;
+use crate::util::fs::{write_file_atomically, FsError};
+
+use super::inputs::{check_image_sizes, check_inputs, same_folder, InputError};
+use super::track::{PatchRefineOptions, PatchTrackRefinement};
+use super::{refine, RefineError, RefineOptions, RefineReport, TrackRefinement};
+
+/// Which intrinsics bundle adjustment refines.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum IntrinsicsMode {
+    /// focal, plus the principal point for densely observed cameras.
+    Auto,
+    /// Intrinsics constant.
+    Fixed,
+    /// Focal length(s) and distortion.
+    Focal,
+    /// Focal length(s), distortion and principal point.
+    All,
+}
+
+/// `(refine focal and distortion, refine principal point)` for `mode` on `rec`: auto
+/// refines the principal point when every camera has at least `min_per_image`
+/// observations per registered image over at least 3 images.
+pub fn intrinsics_choice(
+    mode: IntrinsicsMode,
+    rec: &Reconstruction,
+    min_per_image: usize,
+) -> (bool, bool) {
+    match mode {
+        IntrinsicsMode::Fixed => (false, false),
+        IntrinsicsMode::Focal => (true, false),
+        IntrinsicsMode::All => (true, true),
+        IntrinsicsMode::Auto => {
+            let mut per_camera: std::collections::HashMap<u32, (usize, usize)> =
+                std::collections::HashMap::new();
+            for image in rec.images.values() {
+                let e = per_camera.entry(image.camera_id).or_default();
+                e.0 += 1;
+                e.1 += image
+                    .points2d
+                    .iter()
+                    .filter(|p| p.point3d_id.is_some())
+                    .count();
+            }
+            let dense = !per_camera.is_empty()
+                && per_camera
+                    .values()
+                    .all(|&(images, obs)| images >= 3 && obs >= min_per_image * images);
+            (true, dense)
+        }
+    }
+}
+
+/// Options of [`run_refine_job`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RefineJobOptions {
+    /// COLMAP database the model was reconstructed from (read only).
+    pub database_path: PathBuf,
+    /// Folder of the images (names as in the database).
+    pub image_path: PathBuf,
+    /// Folder of the input model; never modified.
+    pub input_path: PathBuf,
+    /// Folder to write the refined model to (not the input folder).
+    pub output_path: PathBuf,
+    /// The rounds; its intrinsics flags are set by the job from `intrinsics`.
+    pub refine: RefineOptions,
+    pub intrinsics: IntrinsicsMode,
+    /// Observations per image from which [`IntrinsicsMode::Auto`] refines the
+    /// principal point.
+    pub auto_principal_point_observations: usize,
+    /// Patch track refinement before the rounds; none when `None`.
+    pub track_refinement: Option<PatchRefineOptions>,
+    pub output_format: ModelFormat,
+    /// Write the per-round statistics as JSON here.
+    pub stats_path: Option<PathBuf>,
+    /// Replace an output folder that holds only model files, and the statistics file.
+    pub overwrite: bool,
+}
+
+impl RefineJobOptions {
+    /// Checks the outputs against the inputs (as COLMAP's `Options::Check`).
+    pub fn check(&self) -> Result<(), RefineJobError> {
+        if same_folder(&self.input_path, &self.output_path) {
+            return Err(RefineJobError::OutputIsInput {
+                path: self.output_path.clone(),
+            });
+        }
+        let output_taken = std::fs::read_dir(&self.output_path)
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(self.output_path.exists());
+        if output_taken && !self.overwrite {
+            return Err(RefineJobError::OutputTaken {
+                path: self.output_path.clone(),
+            });
+        }
+        if let Some(stats) = &self.stats_path {
+            if stats.exists() && !self.overwrite {
+                return Err(RefineJobError::StatsExist {
+                    path: stats.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Writing the statistics file.
+#[derive(Debug, thiserror::Error)]
+pub enum StatsWriteError {
+    #[error(transparent)]
+    Fs(#[from] FsError),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+}
+
+/// What can go wrong in the job; each variant names the file or folder.
+#[derive(Debug, thiserror::Error)]
+pub enum RefineJobError {
+    #[error("--output_path {} is the input model's folder: the input is never modified, choose a new folder", path.display())]
+    OutputIsInput { path: PathBuf },
+    #[error("{} exists and is not empty (pass --overwrite to replace a model there)", path.display())]
+    OutputTaken { path: PathBuf },
+    #[error("{} exists (pass --overwrite to replace it)", path.display())]
+    StatsExist { path: PathBuf },
+    #[error("reading the model in {}", path.display())]
+    ReadModel {
+        path: PathBuf,
+        #[source]
+        source: ModelError,
+    },
+    #[error(transparent)]
+    Database(#[from] DatabaseError),
+    #[error(transparent)]
+    Inputs(#[from] InputError),
+    #[error("refining the model")]
+    Refine(#[source] RefineError),
+    #[error("writing the refined model to {}", path.display())]
+    WriteModel {
+        path: PathBuf,
+        #[source]
+        source: ModelError,
+    },
+    #[error("writing statistics to {}", path.display())]
+    WriteStats {
+        path: PathBuf,
+        #[source]
+        source: StatsWriteError,
+    },
+}
+
+/// Runs the job (see the module docs), [`RefineJobOptions::check`] first; `progress`
+/// receives one line per step. Returns the refinement's record.
+pub fn run_refine_job(
+    options: &RefineJobOptions,
+    progress: Arc<dyn Fn(&str) + Send + Sync>,
+) -> Result<RefineReport, RefineJobError> {
+    options.check()?;
+    let mut rec = read_model(&options.input_path).map_err(|source| RefineJobError::ReadModel {
+        path: options.input_path.clone(),
+        source,
+    })?;
+    let db = Database::open_read_only(&options.database_path)?;
+    check_inputs(&rec, &db, &options.image_path)?;
+    drop(db);
+    if options.track_refinement.is_some() {
+        check_image_sizes(&rec, &options.image_path)?;
+    }
+    let mut refine_options = options.refine.clone();
+    let (focal, principal_point) = intrinsics_choice(
+        options.intrinsics,
+        &rec,
+        options.auto_principal_point_observations,
+    );
+    refine_options.ba.refine_intrinsics = focal;
+    refine_options.ba.refine_principal_point = principal_point;
+    progress(&format!(
+        "intrinsics ({}): {}",
+        format!("{:?}", options.intrinsics).to_lowercase(),
+        match (focal, principal_point) {
+            (false, _) => "constant",
+            (true, false) => "focal length and distortion refined",
+            (true, true) => "focal length, distortion and principal point refined",
+        }
+    ));
+    let patch = options.track_refinement.as_ref().map(|patch_options| {
+        let progress = progress.clone();
+        PatchTrackRefinement::new(
+            &options.image_path,
+            patch_options.clone(),
+            Box::new(move |line: &str| progress(&format!("track refinement: {line}"))),
+        )
+    });
+    let step = patch.as_ref().map(|p| p as &dyn TrackRefinement);
+    let report = refine(&mut rec, &refine_options, step, &mut |line: &str| {
+        progress(line)
+    })
+    .map_err(RefineJobError::Refine)?;
+    write_model(
+        &rec,
+        &options.output_path,
+        options.output_format,
+        options.overwrite,
+    )
+    .map_err(|source| RefineJobError::WriteModel {
+        path: options.output_path.clone(),
+        source,
+    })?;
+    if let Some(stats) = &options.stats_path {
+        write_stats(stats, &report, options.overwrite).map_err(|source| {
+            RefineJobError::WriteStats {
+                path: stats.clone(),
+                source,
+            }
+        })?;
+    }
+    Ok(report)
+}
+
+fn write_stats(path: &Path, report: &RefineReport, overwrite: bool) -> Result<(), StatsWriteError> {
+    write_file_atomically::<StatsWriteError, _>(path, overwrite, |w| {
+        serde_json::to_writer_pretty(&mut *w, report)?;
+        w.write_all(b"\n")?;
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::colmap::reconstruction::{Image, Point2D};
+
+    fn model(images: u32, observed_per_image: usize, cameras: u32) -> Reconstruction {
+        let mut rec = Reconstruction::default();
+        for i in 0..images {
+            let points2d = (0..observed_per_image + 10)
+                .map(|k| Point2D {
+                    xy: [k as f64, 0.0],
+                    point3d_id: (k < observed_per_image).then_some(k as u64),
+                })
+                .collect();
+            rec.images.insert(
+                i + 1,
+                Image {
+                    image_id: i + 1,
+                    qvec: [1.0, 0.0, 0.0, 0.0],
+                    tvec: [0.0; 3],
+                    camera_id: 1 + i % cameras,
+                    name: format!("{i}.jpg"),
+                    points2d,
+                },
+            );
+        }
+        rec
+    }
+
+    #[test]
+    fn auto_refines_the_principal_point_of_densely_observed_cameras_only() {
+        let dense = model(8, 6000, 1);
+        assert_eq!(
+            intrinsics_choice(IntrinsicsMode::Auto, &dense, 5000),
+            (true, true)
+        );
+        // Unobserved 2D points do not count: 4,999 observed per image is sparse.
+        let sparse = model(8, 4999, 1);
+        assert_eq!(
+            intrinsics_choice(IntrinsicsMode::Auto, &sparse, 5000),
+            (true, false)
+        );
+        // Two images are too few even when dense.
+        assert_eq!(
+            intrinsics_choice(IntrinsicsMode::Auto, &model(2, 9000, 1), 5000),
+            (true, false)
+        );
+        // Every camera must qualify: 8 images over 3 cameras leaves one with 2.
+        assert_eq!(
+            intrinsics_choice(IntrinsicsMode::Auto, &model(8, 9000, 3), 5000),
+            (true, false)
+        );
+        assert_eq!(
+            intrinsics_choice(IntrinsicsMode::Fixed, &dense, 5000),
+            (false, false)
+        );
+        assert_eq!(
+            intrinsics_choice(IntrinsicsMode::Focal, &dense, 5000),
+            (true, false)
+        );
+        assert_eq!(
+            intrinsics_choice(IntrinsicsMode::All, &sparse, 5000),
+            (true, true)
+        );
+    }
+}
