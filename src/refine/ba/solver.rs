@@ -613,21 +613,7 @@ pub fn solve(problem: &mut BaProblem, options: &BaOptions) -> Result<BaSummary, 
             (squared / num_residuals as f64).sqrt()
         }
     };
-    let mut summary = BaSummary {
-        num_images: problem.images.len(),
-        num_points: problem.point_ids.len(),
-        num_observations: problem.observations.len(),
-        num_reduced_unknowns: layout.size,
-        linear_solver: solver,
-        initial_cost: 0.0,
-        final_cost: 0.0,
-        initial_rms_px: 0.0,
-        final_rms_px: 0.0,
-        iterations: 0,
-        successful_steps: 0,
-        termination: Termination::MaxIterations,
-        seconds: 0.0,
-    };
+    let mut summary = new_summary(problem, &layout, solver);
     let Some((mut cost, squared)) = evaluate_cost(problem, &problem.state, options.loss)? else {
         return Err(BaError::NonFiniteInitialCost);
     };
@@ -674,39 +660,8 @@ pub fn solve(problem: &mut BaProblem, options: &BaOptions) -> Result<BaSummary, 
             nu *= 2.0;
             continue;
         };
-        // Back-substitution for the points.
-        let dp: Vec<Vector3<f64>> = problem
-            .point_ranges
-            .par_iter()
-            .zip(systems.par_iter())
-            .map(|(range, system)| {
-                let mut b = -system.g;
-                for e in &evals[range.clone()] {
-                    for seg in e.segs.iter().flatten() {
-                        let off = layout.offsets[seg.block];
-                        for r in 0..2 {
-                            let jdc: f64 = (0..seg.dim).map(|i| seg.j[r][i] * dc[off + i]).sum();
-                            b -= e.w * jdc * Vector3::from(e.jp[r]);
-                        }
-                    }
-                }
-                system.v_inv * b
-            })
-            .collect();
-        // Predicted decrease of the damped quadratic model: 1/2 (-g.d + lambda d.D.d).
-        let mut g_dot = 0.0;
-        let mut d_damp = 0.0;
-        for i in 0..layout.size {
-            g_dot += acc.grad[i] * dc[i];
-            d_damp += clamp_diag(acc.u_diag[i]) * dc[i] * dc[i];
-        }
-        for (system, d) in systems.iter().zip(&dp) {
-            g_dot += system.g.dot(d);
-            for k in 0..3 {
-                d_damp += clamp_diag(system.v_diag[k]) * d[k] * d[k];
-            }
-        }
-        let predicted = 0.5 * (-g_dot + lambda * d_damp);
+        let dp = back_substitute(problem, &evals, &systems, &layout, &dc);
+        let predicted = predicted_decrease(&acc, &systems, &layout, &dc, &dp, lambda);
         let step_norm = (dc.iter().map(|v| v * v).sum::<f64>()
             + dp.iter().map(|d| d.norm_squared()).sum::<f64>())
         .sqrt();
@@ -759,6 +714,77 @@ pub fn solve(problem: &mut BaProblem, options: &BaOptions) -> Result<BaSummary, 
     summary.termination = termination;
     summary.seconds = start.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+/// The summary before the first iteration.
+fn new_summary(problem: &BaProblem, layout: &Layout, solver: LinearSolver) -> BaSummary {
+    BaSummary {
+        num_images: problem.images.len(),
+        num_points: problem.point_ids.len(),
+        num_observations: problem.observations.len(),
+        num_reduced_unknowns: layout.size,
+        linear_solver: solver,
+        initial_cost: 0.0,
+        final_cost: 0.0,
+        initial_rms_px: 0.0,
+        final_rms_px: 0.0,
+        iterations: 0,
+        successful_steps: 0,
+        termination: Termination::MaxIterations,
+        seconds: 0.0,
+    }
+}
+
+/// Back-substitution for the points: each point's step from the cameras' step `dc`.
+fn back_substitute(
+    problem: &BaProblem,
+    evals: &[ObsEval],
+    systems: &[PointSystem],
+    layout: &Layout,
+    dc: &[f64],
+) -> Vec<Vector3<f64>> {
+    problem
+        .point_ranges
+        .par_iter()
+        .zip(systems.par_iter())
+        .map(|(range, system)| {
+            let mut b = -system.g;
+            for e in &evals[range.clone()] {
+                for seg in e.segs.iter().flatten() {
+                    let off = layout.offsets[seg.block];
+                    for r in 0..2 {
+                        let jdc: f64 = (0..seg.dim).map(|i| seg.j[r][i] * dc[off + i]).sum();
+                        b -= e.w * jdc * Vector3::from(e.jp[r]);
+                    }
+                }
+            }
+            system.v_inv * b
+        })
+        .collect()
+}
+
+/// Predicted decrease of the damped quadratic model: 1/2 (-g.d + lambda d.D.d).
+fn predicted_decrease(
+    acc: &Accumulator,
+    systems: &[PointSystem],
+    layout: &Layout,
+    dc: &[f64],
+    dp: &[Vector3<f64>],
+    lambda: f64,
+) -> f64 {
+    let mut g_dot = 0.0;
+    let mut d_damp = 0.0;
+    for i in 0..layout.size {
+        g_dot += acc.grad[i] * dc[i];
+        d_damp += clamp_diag(acc.u_diag[i]) * dc[i] * dc[i];
+    }
+    for (system, d) in systems.iter().zip(dp) {
+        g_dot += system.g.dot(d);
+        for k in 0..3 {
+            d_damp += clamp_diag(system.v_diag[k]) * d[k] * d[k];
+        }
+    }
+    0.5 * (-g_dot + lambda * d_damp)
 }
 
 fn state_norm(state: &BaState) -> f64 {
