@@ -188,8 +188,8 @@ pub fn check_image_sizes(rec: &Reconstruction, image_path: &Path) -> Result<(), 
     Ok(())
 }
 
-/// Whether `a` and `b` are the same existing folder.
-pub fn same_folder(a: &Path, b: &Path) -> bool {
+/// Whether `a` and `b` are the same existing file or folder.
+pub fn same_path(a: &Path, b: &Path) -> bool {
     match (a.canonicalize(), b.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
         _ => false,

@@ -15,7 +15,7 @@ use crate::colmap::model::{read_model, write_model, ModelError, ModelFormat};
 use crate::colmap::Reconstruction;
 use crate::util::fs::{write_file_atomically, FsError};
 
-use super::inputs::{check_image_sizes, check_inputs, same_folder, InputError};
+use super::inputs::{check_image_sizes, check_inputs, same_path, InputError};
 use super::track::{PatchRefineOptions, PatchTrackRefinement};
 use super::{refine, RefineError, RefineOptions, RefineReport, TrackRefinement};
 
@@ -94,7 +94,7 @@ pub struct RefineJobOptions {
 impl RefineJobOptions {
     /// Checks the outputs against the inputs (as COLMAP's `Options::Check`).
     pub fn check(&self) -> Result<(), RefineJobError> {
-        if same_folder(&self.input_path, &self.output_path) {
+        if same_path(&self.input_path, &self.output_path) {
             return Err(RefineJobError::OutputIsInput {
                 path: self.output_path.clone(),
             });

@@ -25,6 +25,11 @@
 //! [`RefineOptions::track_refinement_every_round`] before every round (track and
 //! geometric refinement alternate, as in Detector-free SfM; later passes warp with
 //! the cameras of the previous round). [`track`] holds the patch-based refiner.
+//!
+//! Around it: [`job`] is the `tiepoint refine` job (read, check with [`inputs`],
+//! refine, write a new model); [`pair_check`] judges a database's verified pairs
+//! against a model and [`prune`] writes a database copy without the contradicted
+//! ones (`tiepoint prune_pairs`).
 pub mod ba;
 pub mod filter;
 pub mod inputs;

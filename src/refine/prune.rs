@@ -22,6 +22,7 @@ use crate::colmap::database::{
 use crate::colmap::model::{read_model, ModelError};
 use crate::colmap::Reconstruction;
 
+use super::inputs::same_path;
 use super::pair_check::{check_pairs, model_consistent_matches, PairCheck, PairCheckError};
 
 /// Options of [`prune`]; the defaults are the CLI's.
@@ -71,7 +72,7 @@ impl PruneOptions {
                     path: self.output_path.clone(),
                 });
             }
-            if same_file(&self.output_path, &self.database_path) {
+            if same_path(&self.output_path, &self.database_path) {
                 return Err(PruneError::OutputIsInput {
                     path: self.output_path.clone(),
                 });
@@ -454,11 +455,4 @@ fn write_copy(
             source,
         })?;
     Ok(())
-}
-
-fn same_file(a: &Path, b: &Path) -> bool {
-    match (a.canonicalize(), b.canonicalize()) {
-        (Ok(x), Ok(y)) => x == y,
-        _ => false,
-    }
 }
