@@ -5,7 +5,7 @@
 //! Two grey conversions exist for now, one per stage, kept as they were so that
 //! results stay byte-identical:
 //! - [`GrayImage::from_unit_gray`]: the matcher's sub-pixel stage quantises XFeat's
-//!   grey (mean of the RGB channels in 0..1, `crate::matcher::preprocess`) to 8 bits,
+//!   grey (mean of the RGB channels in 0..1, `matcher::preprocess`) to 8 bits,
 //!   so the patches it matches are the pixels the network saw.
 //! - [`GrayImage::open`]: the track refinement decodes an image as luminance (the
 //!   `image` crate's `to_luma8`, Rec. 709 weights).

@@ -1,6 +1,6 @@
 //! The patch matcher both stages use: the matcher's sub-pixel stage
-//! ([`crate::matcher::subpixel`]) and the multi-view track refinement
-//! ([`crate::refine::track`]). It moves one point of a target image to sub-pixel
+//! (`matcher::subpixel`) and the multi-view track refinement
+//! (`refine::track`). It moves one point of a target image to sub-pixel
 //! agreement with a point of a reference image, the two related locally by an affine
 //! map.
 //!
@@ -69,7 +69,7 @@ pub enum PatchOutcome {
 
 /// Refines one observation: `target_xy` in `target` towards agreement with
 /// `reference_xy` in `reference`, `ref_from_target` mapping target pixel offsets to
-/// reference pixel offsets (e.g. [`crate::refine::track::plane_induced_affine`]).
+/// reference pixel offsets (the track refinement warps by the plane through the 3D point).
 pub fn refine_observation(
     reference: &GrayImage,
     reference_xy: Vector2<f64>,
