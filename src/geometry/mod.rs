@@ -7,10 +7,12 @@
 //! COLMAP's files. Points called `normalized` are camera-plane coordinates
 //! (`K^-1 x`, z = 1); points called `px` are pixels, whatever convention the caller
 //! uses consistently for both images.
+pub mod image_pose;
 pub mod rigid3;
 pub mod similarity;
 pub mod triangulation;
 pub mod two_view;
+pub mod verify;
 
 pub use rigid3::Rigid3;
 pub use similarity::Sim3;

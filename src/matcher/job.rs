@@ -51,7 +51,7 @@ use crate::matcher::subpixel::{
     refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions, SubpixelStats,
 };
 use crate::matcher::weights_path::{resolve_weights, WeightsPathError};
-use crate::refine::track::GrayImage;
+use crate::image::GrayImage;
 use crate::tracks::encoding::EncodingError;
 use crate::tracks::writer::{write_raw_matches, WriterError};
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};

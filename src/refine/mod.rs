@@ -25,9 +25,17 @@
 //! [`RefineOptions::track_refinement_every_round`] before every round (track and
 //! geometric refinement alternate, as in Detector-free SfM; later passes warp with
 //! the cameras of the previous round). [`track`] holds the patch-based refiner.
+//!
+//! Around it: [`job`] is the `tiepoint refine` job (read, check with [`inputs`],
+//! refine, write a new model); [`pair_check`] judges a database's verified pairs
+//! against a model and [`prune`] writes a database copy without the contradicted
+//! ones (`tiepoint prune_pairs`).
 pub mod ba;
 pub mod filter;
-pub mod pairs;
+pub mod inputs;
+pub mod job;
+pub mod pair_check;
+pub mod prune;
 pub mod track;
 
 use serde::Serialize;
@@ -65,8 +73,8 @@ pub struct RefineOptions {
     /// Merge 3D points whose tracks agree. Default: true.
     pub merge_tracks: bool,
     /// Run the track refinement step before every round, not only the first.
-    /// Default: false (on Herz-Jesus-P8 a second pass lowered the final mean
-    /// reprojection error by about 1 % for a third more time).
+    /// Default: false (a second pass gains little for its time; see
+    /// docs/decisions/202-track-refinement-passes-and-radius.md).
     pub track_refinement_every_round: bool,
 }
 
@@ -79,6 +87,25 @@ impl Default for RefineOptions {
             merge_tracks: true,
             track_refinement_every_round: false,
         }
+    }
+}
+
+impl RefineOptions {
+    /// Checks the options (as COLMAP's `Options::Check`): at least one round, every
+    /// threshold a positive number of pixels, and the bundle adjustment's options.
+    pub fn check(&self) -> Result<(), RefineError> {
+        if self.thresholds_px.is_empty() {
+            return Err(RefineError::NoRounds);
+        }
+        if let Some(&value) = self
+            .thresholds_px
+            .iter()
+            .find(|t| !(t.is_finite() && **t > 0.0))
+        {
+            return Err(RefineError::InvalidThreshold { value });
+        }
+        self.ba.check()?;
+        Ok(())
     }
 }
 
@@ -98,8 +125,10 @@ pub enum RefineError {
         camera_id: u32,
         source: CameraModelError,
     },
-    #[error("refinement thresholds: {0}")]
-    InvalidThresholds(String),
+    #[error("refinement thresholds: at least one round is needed")]
+    NoRounds,
+    #[error("refinement thresholds: {value} is not a positive number of pixels")]
+    InvalidThreshold { value: f64 },
     #[error("track refinement '{name}': {source}")]
     TrackRefinement {
         name: String,
@@ -214,21 +243,7 @@ pub fn refine(
     track_refinement: Option<&dyn TrackRefinement>,
     progress: &mut dyn FnMut(&str),
 ) -> Result<RefineReport, RefineError> {
-    if options.thresholds_px.is_empty() {
-        return Err(RefineError::InvalidThresholds(
-            "at least one round is needed".into(),
-        ));
-    }
-    if let Some(t) = options
-        .thresholds_px
-        .iter()
-        .find(|t| !(t.is_finite() && **t > 0.0))
-    {
-        return Err(RefineError::InvalidThresholds(format!(
-            "{t} is not a positive number of pixels"
-        )));
-    }
-    options.ba.check()?;
+    options.check()?;
     let input = ModelFigures::of(rec)?;
     progress(&format!(
         "input: {} images, {} 3D points, {} observations, mean reprojection error {:.4} px",

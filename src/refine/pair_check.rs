@@ -36,7 +36,7 @@ use crate::colmap::database::{
 use crate::colmap::Reconstruction;
 use crate::geometry::rigid3::Rigid3;
 use crate::geometry::two_view::essential_from_pose;
-use crate::tracks::writer::flat;
+use crate::geometry::verify::row_major;
 
 /// The verdict on one pair.
 #[derive(Debug, Clone, PartialEq)]
@@ -101,8 +101,8 @@ pub fn pair_epipolar_distances(
             })
     };
     let (f1, f2) = (focal(c1)?, focal(c2)?);
-    let cam1 = Rigid3::from_colmap(im1.qvec, im1.tvec);
-    let cam2 = Rigid3::from_colmap(im2.qvec, im2.tvec);
+    let cam1 = im1.cam_from_world();
+    let cam2 = im2.cam_from_world();
     let rel = cam2.compose(&cam1.inverse());
     let e = essential_from_pose(&rel);
     let normalised = |c: &crate::colmap::Camera, k: &Keypoints, image_id: u32, index: u32| {
@@ -195,7 +195,7 @@ pub fn model_consistent_matches(
     let e = essential_from_pose(&unit);
     let (qvec, tvec) = unit.to_colmap();
     let mut geometry = TwoViewGeometry::from_inliers(TwoViewConfig::Calibrated, inliers);
-    geometry.e = Some(flat(&e));
+    geometry.e = Some(row_major(&e));
     geometry.cam2_from_cam1 = Some(RelativePose { qvec, tvec });
     Ok(Some(geometry))
 }
