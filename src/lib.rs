@@ -8,10 +8,12 @@
 //! - [`eval`]: the paper's metrics against ground truth.
 //! - [`tracks`]: per-pair matches to COLMAP keypoints and tracks (track connection).
 //! - [`matcher`]: XFeat in Rust, detector-free matching.
-//! - [`report`]: small raster pictures for reports (PNG).
+//! - [`demo`]: the demo workflow (runs COLMAP and tiepoint, evaluates their models).
+//! - [`report`]: the demo's pictures (PNG) and Markdown report.
 //! - [`cli`]: one file per subcommand.
 pub mod cli;
 pub mod colmap;
+pub mod demo;
 pub mod eval;
 pub mod geometry;
 #[cfg(feature = "gpu")]

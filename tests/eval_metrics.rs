@@ -16,7 +16,7 @@ use tiepoint::eval::gt::{
     read_strecha_folder, GroundTruth, GtCamera, GtFormat, GtLayout,
 };
 use tiepoint::eval::model::{evaluate_model, ErrorStats};
-use tiepoint::eval::pairs::{evaluate_pair, pose_auc, summarize, PairCounts, PairEvalOptions};
+use tiepoint::eval::pair_pose::{evaluate_pair, pose_auc, summarize, PairCounts, PairEvalOptions};
 use tiepoint::geometry::Rigid3;
 use tiepoint::util::rng::Rng;
 

@@ -1,7 +1,7 @@
 //! Command-line interface: `main` parses, [`run`] dispatches to one file per
 //! subcommand, and the error chain is printed once.
 //!
-//! Exit codes (SPEC): 0 everything done; 1 finished, but some inputs were skipped
+//! Exit codes (`docs/conventions.md`): 0 everything done; 1 finished, but some inputs were skipped
 //! (each named on stderr); 2 failed, nothing the user had was changed.
 use std::process::ExitCode;
 
@@ -24,6 +24,17 @@ pub enum Outcome {
     Done,
     /// Finished, but some inputs were skipped (each already named on stderr).
     Partial,
+}
+
+impl Outcome {
+    /// [`Outcome::Partial`] when some inputs were skipped, else [`Outcome::Done`].
+    pub fn partial_if(skipped: bool) -> Self {
+        if skipped {
+            Outcome::Partial
+        } else {
+            Outcome::Done
+        }
+    }
 }
 
 const EXAMPLES: &str = "\
@@ -92,7 +103,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
     }
 }
 
-/// The binary's entry point: parse, run, map the outcome to SPEC's exit codes.
+/// The binary's entry point: parse, run, map the outcome to the exit codes of the module docs.
 pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,

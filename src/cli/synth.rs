@@ -1,31 +1,15 @@
 //! `tiepoint synth`: writes a seeded synthetic aerial-ground scene with exact ground
-//! truth.
-//!
-//! By default the scene is rendered ([`crate::synthetic::render`]); the output folder
-//! (written atomically: assembled beside it, renamed into place) holds
-//! - `images/aerial/*.png`, `images/ground/*.png`: the rendered images;
-//! - `gt/`: the ground truth cameras as a COLMAP text model (no points), names as in
-//!   `images/`; COLMAP's pixel convention (first pixel centre at 0.5);
-//! - `gt_surface.ply`: the ground truth surface as a coloured point cloud.
-//!
-//! With `--database_only` the geometric scene ([`crate::synthetic::scene`]) is written
-//! as a COLMAP database a perfect matcher would have filled, plus its ground truth:
-//! - `database.db`: cameras, images, keypoints, matches and exact two-view geometries
-//!   (no descriptors), ready for `colmap mapper`;
-//! - `gt/`: the ground truth as a COLMAP text model (`cameras.txt`, `images.txt`,
-//!   `points3D.txt`), image and keypoint ids as in the database;
-//! - `images/`: empty for now (the scene has no pixels); `colmap mapper` wants an
-//!   existing `--image_path`.
+//! truth: rendered images by default, or with `--database_only` the geometric scene
+//! as a COLMAP database with exact matches (what each writes:
+//! [`crate::synthetic::export`]).
 use std::path::PathBuf;
 
-use anyhow::Context;
-
 use super::Outcome;
-use crate::colmap::database::{Database, TwoViewConfig};
-use crate::colmap::model::{write_model, ModelFormat};
-use crate::synthetic::database::{write_scene_database, SceneDatabaseOptions};
-use crate::synthetic::render::{write_scene_files, RenderOptions, RenderScene};
-use crate::synthetic::{Scene, SceneOptions};
+use crate::colmap::database::TwoViewConfig;
+use crate::synthetic::database::SceneDatabaseOptions;
+use crate::synthetic::export::{write_database_scene, write_rendered_scene};
+use crate::synthetic::render::{RenderOptions, RenderScene};
+use crate::synthetic::SceneOptions;
 
 /// The two-view configuration stored with every pair.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -94,7 +78,6 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         pixel_noise_std: args.pixel_noise,
         ..SceneOptions::default()
     };
-    let scene = Scene::generate(&options).context("generating the synthetic scene")?;
     let db_options = SceneDatabaseOptions {
         config: match args.two_view_config {
             ConfigArg::Calibrated => TwoViewConfig::Calibrated,
@@ -102,50 +85,21 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
         },
         ..SceneDatabaseOptions::default()
     };
-    let mut summary = None;
-    crate::util::fs::write_dir_atomically(
-        &args.output_path,
-        args.overwrite,
-        &["database.db", "gt", "images"],
-        |tmp| -> anyhow::Result<()> {
-            let db_path = tmp.join("database.db");
-            let mut db = Database::create(&db_path)
-                .with_context(|| format!("creating {}", db_path.display()))?;
-            summary = Some(write_scene_database(&scene, &mut db, &db_options)?);
-            drop(db);
-            write_model(
-                &scene.reconstruction,
-                &tmp.join("gt"),
-                ModelFormat::Text,
-                false,
-            )?;
-            let images = tmp.join("images");
-            std::fs::create_dir(&images)
-                .with_context(|| format!("creating {}", images.display()))?;
-            Ok(())
-        },
-    )
-    .with_context(|| {
-        format!(
-            "writing the synthetic scene to {}",
-            args.output_path.display()
-        )
-    })?;
-    if let Some(s) = summary {
-        let rec = &scene.reconstruction;
-        println!(
-            "synthetic scene (seed {}): {} cameras, {} images ({} aerial, {} ground), {} keypoints, {} 3D points, {} pairs, {} matches",
-            args.seed,
-            s.cameras,
-            s.images,
-            scene.aerial_image_ids.len(),
-            scene.ground_image_ids.len(),
-            s.keypoints,
-            rec.points3d.len(),
-            s.pairs,
-            s.matches
-        );
-    }
+    let (scene, s) =
+        write_database_scene(&args.output_path, &options, &db_options, args.overwrite)?;
+    let rec = &scene.reconstruction;
+    println!(
+        "synthetic scene (seed {}): {} cameras, {} images ({} aerial, {} ground), {} keypoints, {} 3D points, {} pairs, {} matches",
+        args.seed,
+        s.cameras,
+        s.images,
+        scene.aerial_image_ids.len(),
+        scene.ground_image_ids.len(),
+        s.keypoints,
+        rec.points3d.len(),
+        s.pairs,
+        s.matches
+    );
     println!(
         "wrote {}/database.db and {}/gt/",
         args.output_path.display(),
@@ -156,7 +110,7 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
 
 /// Renders the scene of `seed` into `output_path` (atomically), with per-image
 /// progress on stderr. Returns the scene.
-pub fn render_scene_to(
+fn render_scene_to(
     output_path: &std::path::Path,
     seed: u64,
     supersampling: u32,
@@ -167,20 +121,9 @@ pub fn render_scene_to(
         supersampling,
         ..RenderOptions::default()
     };
-    let scene = RenderScene::generate(&options).context("building the rendered scene")?;
-    let total = scene.cameras.len();
-    crate::util::fs::write_dir_atomically(
-        output_path,
-        overwrite,
-        &["images", "gt", "gt_surface.ply"],
-        |tmp| -> anyhow::Result<()> {
-            write_scene_files(&scene, tmp, |i, name| {
-                eprintln!("rendering {}/{total}: {name}", i + 1);
-            })?;
-            Ok(())
-        },
-    )
-    .with_context(|| format!("writing the rendered scene to {}", output_path.display()))?;
+    let scene = write_rendered_scene(output_path, &options, overwrite, |i, total, name| {
+        eprintln!("rendering {}/{total}: {name}", i + 1);
+    })?;
     Ok(scene)
 }
 

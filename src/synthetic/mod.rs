@@ -31,6 +31,7 @@
 //! a matcher would (cameras, images, keypoints, matches and the exact two-view
 //! geometries), so that `colmap mapper` can be run on it.
 pub mod database;
+pub mod export;
 pub mod render;
 pub mod render_texture;
 pub mod scene;

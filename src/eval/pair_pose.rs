@@ -1,7 +1,7 @@
 //! Pair metrics: relative-pose AUC (the LoFTR/SuperGlue protocol) and matching
 //! accuracy against ground-truth cameras.
 //!
-//! Decided (SPEC, Metrics):
+//! Decided (the definitions of `docs/conventions.md`, Metrics):
 //! - Per pair, the correspondences are normalised with the GT calibrations (pixels in
 //!   COLMAP's convention), the essential matrix is estimated by five-point RANSAC with
 //!   a Sampson threshold of 0.5 px divided by the mean focal length (the mean of
@@ -33,7 +33,7 @@ pub const FAILED_POSE_ERROR_DEG: f64 = 180.0;
 /// The thresholds of the reported AUCs, degrees.
 pub const AUC_THRESHOLDS_DEG: [f64; 3] = [5.0, 10.0, 20.0];
 
-/// Options of the pair evaluation; [`Default`] is SPEC's protocol.
+/// Options of the pair evaluation; [`Default`] is the protocol of `docs/conventions.md` (Metrics).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairEvalOptions {
     /// RANSAC threshold in pixels (divided by the mean focal length).
@@ -77,7 +77,7 @@ pub enum PairEvalError {
 
 /// The evaluation of one image pair.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct PairResult {
+pub struct PairPoseResult {
     pub image1: String,
     pub image2: String,
     /// Correspondences evaluated.
@@ -151,7 +151,7 @@ pub fn evaluate_pair(
     pixels1: &[Vector2<f64>],
     pixels2: &[Vector2<f64>],
     options: &PairEvalOptions,
-) -> Result<PairResult, PairEvalError> {
+) -> Result<PairPoseResult, PairEvalError> {
     let names = || (gt1.name.clone(), gt2.name.clone());
     let normalize_all = |gt: &GtCamera, pixels: &[Vector2<f64>]| -> Result<Vec<_>, PairEvalError> {
         pixels
@@ -209,7 +209,7 @@ pub fn evaluate_pair(
         }
         None => (None, None, FAILED_POSE_ERROR_DEG),
     };
-    Ok(PairResult {
+    Ok(PairPoseResult {
         image1: gt1.name.clone(),
         image2: gt2.name.clone(),
         num_correspondences: normalized1.len(),
@@ -260,12 +260,12 @@ pub struct PairsSummary {
 }
 
 /// Summarises per-pair results (and their database counts, same order).
-pub fn summarize(results: &[PairResult], counts: &[PairCounts]) -> PairsSummary {
+pub fn summarize(results: &[PairPoseResult], counts: &[PairCounts]) -> PairsSummary {
     let errors: Vec<f64> = results.iter().map(|r| r.pose_error_deg).collect();
     let auc = pose_auc(&errors, &AUC_THRESHOLDS_DEG);
     let num_correspondences: usize = results.iter().map(|r| r.num_correspondences).sum();
     let num_correct: usize = results.iter().map(|r| r.num_correct).sum();
-    let with_matches: Vec<&PairResult> = results
+    let with_matches: Vec<&PairPoseResult> = results
         .iter()
         .filter(|r| r.num_correspondences > 0)
         .collect();
