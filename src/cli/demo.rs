@@ -62,6 +62,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         colmap: args.colmap_path.clone(),
         tiepoint: std::env::current_exe().context("locating the tiepoint binary")?,
         weights: args.weights.clone(),
+        progress: |line| eprintln!("{line}"),
     };
 
     // 1. Scene.

@@ -101,6 +101,8 @@ pub struct Tools {
     pub tiepoint: PathBuf,
     /// XFeat weights passed to `tiepoint match`, if given.
     pub weights: Option<PathBuf>,
+    /// Where the progress lines of the steps go (the CLI: stderr).
+    pub progress: fn(&str),
 }
 
 /// One method's run.
@@ -128,9 +130,11 @@ impl MethodRun {
     }
 
     /// Runs one step (`prog args`, output appended to `log`) and records its wall
-    /// time, or its failure; returns whether it succeeded.
+    /// time, or its failure (both also told to `progress`); returns whether it
+    /// succeeded.
     pub fn run_step(
         &mut self,
+        progress: fn(&str),
         name: &'static str,
         prog: &Path,
         args: &[String],
@@ -138,12 +142,12 @@ impl MethodRun {
     ) -> bool {
         match run_logged(prog, args, log) {
             Ok(s) => {
-                eprintln!("      {name}: {s:.1} s");
+                progress(&format!("      {name}: {s:.1} s"));
                 self.times.push((name, s));
                 true
             }
             Err(e) => {
-                eprintln!("      {name} failed: {}", error_chain(&e));
+                progress(&format!("      {name} failed: {}", error_chain(&e)));
                 self.failure = Some(format!("{name} failed (see {})", log.display()));
                 false
             }
@@ -406,7 +410,7 @@ pub fn run_sift(ws: &Workspace, tools: &Tools, truth: &Truth) -> MethodRun {
         ),
     ];
     for (name, step_args) in &steps {
-        if !sift.run_step(name, &tools.colmap, step_args, &ws.sift_log) {
+        if !sift.run_step(tools.progress, name, &tools.colmap, step_args, &ws.sift_log) {
             break;
         }
     }
@@ -447,7 +451,7 @@ pub fn run_tiepoint(
         &second_dir,
         &TIEPOINT_MAPPER_OPTIONS,
     );
-    ok = ok && run.run_step("mapper", &tools.colmap, &second_args, log);
+    ok = ok && run.run_step(tools.progress, "mapper", &tools.colmap, &second_args, log);
     let mut final_dir = second_dir.clone();
     if ok && !model_folders(&second_dir).is_empty() {
         let reverified_db = tp_dir.join("reverified.db");
@@ -464,17 +468,24 @@ pub fn run_tiepoint(
             &REVERIFIED_PASS_OPTIONS,
         );
         ok = run.run_step(
+            tools.progress,
             "tiepoint prune_pairs (re-verify)",
             &tools.tiepoint,
             &reverify_args,
             log,
-        ) && run.run_step("mapper (re-verified)", &tools.colmap, &third_args, log);
+        ) && run.run_step(
+            tools.progress,
+            "mapper (re-verified)",
+            &tools.colmap,
+            &third_args,
+            log,
+        );
         if ok {
             mapper_db = reverified_db;
             final_dir = tp_dir.join("sparse");
         }
     } else if ok {
-        eprintln!("      mapper built no model: no pairs re-verified");
+        (tools.progress)("      mapper built no model: no pairs re-verified");
     }
     if ok {
         finish_method(&mut run, &final_dir, truth);
@@ -513,17 +524,34 @@ fn match_and_prune(
     let pruned_db = tp_dir.join("pruned.db");
     let strong_args = mapper_args(tp_db, &ws.images, &strong_dir, &STRONG_PASS_OPTIONS);
     let prune_args = prune_pairs_args(tp_db, &strong_dir, &pruned_db, &[]);
-    let mut ok = run.run_step("tiepoint match", &tools.tiepoint, &match_args, log)
-        && run.run_step("mapper (strong pairs)", &tools.colmap, &strong_args, log);
+    let mut ok = run.run_step(
+        tools.progress,
+        "tiepoint match",
+        &tools.tiepoint,
+        &match_args,
+        log,
+    ) && run.run_step(
+        tools.progress,
+        "mapper (strong pairs)",
+        &tools.colmap,
+        &strong_args,
+        log,
+    );
     // Without a first-pass model there is nothing to check the pairs against.
     let mut mapper_db = tp_db.clone();
     if ok && !model_folders(&strong_dir).is_empty() {
-        ok = run.run_step("tiepoint prune_pairs", &tools.tiepoint, &prune_args, log);
+        ok = run.run_step(
+            tools.progress,
+            "tiepoint prune_pairs",
+            &tools.tiepoint,
+            &prune_args,
+            log,
+        );
         if ok {
             mapper_db = pruned_db;
         }
     } else if ok {
-        eprintln!("      mapper (strong pairs) built no model: no pairs pruned");
+        (tools.progress)("      mapper (strong pairs) built no model: no pairs pruned");
     }
     Ok((ok, mapper_db))
 }
@@ -557,7 +585,7 @@ pub fn run_refine(ws: &Workspace, tools: &Tools, tp: &TiepointRun, truth: &Truth
     ];
     match run_logged(&tools.tiepoint, &refine_args, log) {
         Ok(s) => {
-            eprintln!("      tiepoint refine: {s:.1} s");
+            (tools.progress)(&format!("      tiepoint refine: {s:.1} s"));
             refined_run.times.push(("tiepoint refine", s));
             match evaluate(&refined, truth) {
                 Ok(ev) => refined_run.evaluated = Some(ev),
@@ -567,7 +595,10 @@ pub fn run_refine(ws: &Workspace, tools: &Tools, tp: &TiepointRun, truth: &Truth
             }
         }
         Err(err) => {
-            eprintln!("      tiepoint refine failed: {}", error_chain(&err));
+            (tools.progress)(&format!(
+                "      tiepoint refine failed: {}",
+                error_chain(&err)
+            ));
             refined_run.failure = Some(format!("refine failed (see {})", log.display()));
         }
     }
