@@ -1,9 +1,11 @@
-//! The EXIF focal length prior of a JPEG, read by hand (no EXIF crate is used).
+//! The EXIF focal length prior of a JPEG, read with the `kamadak-exif` crate.
 //!
-//! What is read: the first APP1 segment of a JPEG that starts with `Exif\0\0`, its TIFF
-//! header (`II` or `MM` byte order), IFD0's pointer to the Exif IFD (tag 0x8769) and,
-//! there, FocalLengthIn35mmFilm (0xA405), FocalLength (0x920A), FocalPlaneXResolution
-//! (0xA20E), FocalPlaneResolutionUnit (0xA210) and PixelXDimension (0xA002).
+//! What is read: the first APP1 segment of a JPEG that starts with `Exif\0\0` and, in
+//! its Exif IFD, FocalLengthIn35mmFilm (0xA405), FocalLength (0x920A),
+//! FocalPlaneXResolution (0xA20E), FocalPlaneResolutionUnit (0xA210) and
+//! PixelXDimension (0xA002), each as SHORT, LONG, RATIONAL or SRATIONAL (its first value).
+//! Only JPEGs are read (a TIFF, PNG or WebP with EXIF gives no prior, as before the
+//! crate was used).
 //!
 //! Decided (COLMAP 3.8's `Bitmap::ExifFocalLength` reads the same tags and prefers the
 //! 35 mm equivalent too), the focal length in pixels of an image whose longest side is
@@ -19,16 +21,11 @@
 //!
 //! Assumed: every value that cannot be read (a file that is not a JPEG, a truncated
 //! segment, an offset out of range, a zero denominator) means "no prior", never an
-//! error: the focal length is only a starting value for the mapper.
+//! error: the focal length is only a starting value for the mapper. The crate reads on
+//! past a damaged IFD (`continue_on_error`), so one bad entry loses only its own value.
 use std::path::Path;
 
-/// Tag numbers read.
-const TAG_EXIF_IFD: u16 = 0x8769;
-const TAG_FOCAL_LENGTH: u16 = 0x920A;
-const TAG_FOCAL_35MM: u16 = 0xA405;
-const TAG_FOCAL_PLANE_X_RES: u16 = 0xA20E;
-const TAG_FOCAL_PLANE_UNIT: u16 = 0xA210;
-const TAG_PIXEL_X_DIMENSION: u16 = 0xA002;
+use exif::{In, Reader, Tag, Value};
 
 /// The EXIF values the focal prior uses (all optional).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -74,134 +71,53 @@ pub fn focal_length_prior(path: &Path, width: u32, height: u32) -> Option<f64> {
     read_jpeg_exif(&bytes)?.focal_px(width, height)
 }
 
-/// The EXIF values of a JPEG file's bytes, `None` without an Exif APP1 segment.
+/// The EXIF values of a JPEG file's bytes, `None` without an Exif APP1 segment whose
+/// TIFF block holds an Exif IFD with at least one entry.
 pub fn read_jpeg_exif(bytes: &[u8]) -> Option<ExifFocal> {
-    if bytes.get(0..2)? != [0xFF, 0xD8] {
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
         return None;
     }
-    let mut at = 2usize;
-    loop {
-        if *bytes.get(at)? != 0xFF {
-            return None;
-        }
-        let marker = *bytes.get(at + 1)?;
-        // Markers without a length: padding, TEM, RSTn.
-        if marker == 0xFF {
-            at += 1;
-            continue;
-        }
-        if marker == 0x01 || (0xD0..=0xD7).contains(&marker) {
-            at += 2;
-            continue;
-        }
-        // Start of scan or end of image: no metadata follows.
-        if marker == 0xDA || marker == 0xD9 {
-            return None;
-        }
-        let length = usize::from(u16::from_be_bytes([
-            *bytes.get(at + 2)?,
-            *bytes.get(at + 3)?,
-        ]));
-        if length < 2 {
-            return None;
-        }
-        let payload = bytes.get(at + 4..at + 2 + length)?;
-        if marker == 0xE1 && payload.starts_with(b"Exif\0\0") {
-            return parse_tiff(&payload[6..]);
-        }
-        at += 2 + length;
-    }
-}
-
-/// A TIFF block's byte order.
-#[derive(Clone, Copy)]
-struct Tiff<'a> {
-    data: &'a [u8],
-    little: bool,
-}
-
-impl Tiff<'_> {
-    fn u16(&self, at: usize) -> Option<u16> {
-        let b = self.data.get(at..at.checked_add(2)?)?;
-        Some(if self.little {
-            u16::from_le_bytes([b[0], b[1]])
-        } else {
-            u16::from_be_bytes([b[0], b[1]])
-        })
-    }
-
-    fn u32(&self, at: usize) -> Option<u32> {
-        let b = self.data.get(at..at.checked_add(4)?)?;
-        let b = [b[0], b[1], b[2], b[3]];
-        Some(if self.little {
-            u32::from_le_bytes(b)
-        } else {
-            u32::from_be_bytes(b)
-        })
-    }
-
-    /// The entries of the IFD at `offset`: (tag, type, count, value-or-offset field
-    /// position).
-    fn entries(&self, offset: usize) -> Option<Vec<(u16, u16, u32, usize)>> {
-        let n = usize::from(self.u16(offset)?);
-        let mut out = Vec::with_capacity(n);
-        for i in 0..n {
-            let e = offset + 2 + 12 * i;
-            out.push((self.u16(e)?, self.u16(e + 2)?, self.u32(e + 4)?, e + 8));
-        }
-        Some(out)
-    }
-
-    /// A numeric value of one entry: SHORT (3), LONG (4), RATIONAL (5), SRATIONAL (10).
-    fn number(&self, kind: u16, count: u32, field: usize) -> Option<f64> {
-        if count == 0 {
-            return None;
-        }
-        match kind {
-            3 => self.u16(field).map(f64::from),
-            4 => self.u32(field).map(f64::from),
-            5 | 10 => {
-                let at = usize::try_from(self.u32(field)?).ok()?;
-                let (num, den) = (self.u32(at)?, self.u32(at + 4)?);
-                let (num, den) = if kind == 10 {
-                    (f64::from(num as i32), f64::from(den as i32))
-                } else {
-                    (f64::from(num), f64::from(den))
-                };
-                (den != 0.0).then(|| num / den)
-            }
-            _ => None,
-        }
-    }
-}
-
-fn parse_tiff(data: &[u8]) -> Option<ExifFocal> {
-    let little = match data.get(0..2)? {
-        b"II" => true,
-        b"MM" => false,
-        _ => return None,
+    let tiff = exif::get_exif_attr_from_jpeg(&mut std::io::Cursor::new(bytes)).ok()?;
+    let parsed = match Reader::new().continue_on_error(true).read_raw(tiff) {
+        Ok(parsed) => parsed,
+        Err(e) => e.distill_partial_result(|_| {}).ok()?,
     };
-    let tiff = Tiff { data, little };
-    if tiff.u16(2)? != 42 {
+    // Without an Exif IFD there is nothing to read (its pointer in IFD0 is missing or
+    // unreadable).
+    if !parsed
+        .fields()
+        .any(|f| f.ifd_num == In::PRIMARY && f.tag.context() == exif::Context::Exif)
+    {
         return None;
     }
-    let ifd0 = usize::try_from(tiff.u32(4)?).ok()?;
-    let exif_ifd = tiff
-        .entries(ifd0)?
-        .into_iter()
-        .find(|e| e.0 == TAG_EXIF_IFD)
-        .and_then(|(_, kind, count, field)| tiff.number(kind, count, field))?;
-    let mut out = ExifFocal::default();
-    for (tag, kind, count, field) in tiff.entries(exif_ifd as usize)? {
-        let value = tiff.number(kind, count, field);
-        match tag {
-            TAG_FOCAL_LENGTH => out.focal_length_mm = value,
-            TAG_FOCAL_35MM => out.focal_length_35mm = value,
-            TAG_FOCAL_PLANE_X_RES => out.focal_plane_x_resolution = value,
-            TAG_FOCAL_PLANE_UNIT => out.focal_plane_unit = value.map(|v| v as u16),
-            TAG_PIXEL_X_DIMENSION => out.pixel_x_dimension = value,
-            _ => {}
-        }
+    let number = |tag: Tag| {
+        parsed
+            .get_field(tag, In::PRIMARY)
+            .and_then(|f| first_number(&f.value))
+    };
+    Some(ExifFocal {
+        focal_length_mm: number(Tag::FocalLength),
+        focal_length_35mm: number(Tag::FocalLengthIn35mmFilm),
+        focal_plane_x_resolution: number(Tag::FocalPlaneXResolution),
+        focal_plane_unit: number(Tag::FocalPlaneResolutionUnit).map(|v| v as u16),
+        pixel_x_dimension: number(Tag::PixelXDimension),
+    })
+}
+
+/// The first value of a SHORT, LONG, RATIONAL or SRATIONAL field (`None` for other
+/// types, an empty field or a zero denominator).
+fn first_number(value: &Value) -> Option<f64> {
+    match value {
+        Value::Short(v) => v.first().map(|x| f64::from(*x)),
+        Value::Long(v) => v.first().map(|x| f64::from(*x)),
+        Value::Rational(v) => v.first().and_then(|r| {
+            let (num, den) = (f64::from(r.num), f64::from(r.denom));
+            (den != 0.0).then(|| num / den)
+        }),
+        Value::SRational(v) => v.first().and_then(|r| {
+            let (num, den) = (f64::from(r.num), f64::from(r.denom));
+            (den != 0.0).then(|| num / den)
+        }),
+        _ => None,
     }
-    Some(out)
 }
