@@ -57,10 +57,9 @@
 //! `preprocess::Prepared::net_to_colmap` does. The wheel writes `u·ratio`, which differs by
 //! `0.5·(ratio − 1)` px. Points are clipped to `[0, original_width] × [0, original_height]`.
 use super::coarse::CoarseMatch;
+use super::network::{CELL, FINE_WINDOW as WINDOW};
 use thiserror::Error;
 
-/// Side of the offset window, in network pixels (one 1/8 cell).
-pub const WINDOW: usize = 8;
 /// Logits per fine-head output.
 pub const FINE_LOGITS: usize = WINDOW * WINDOW;
 
@@ -159,12 +158,12 @@ pub struct GridGeometry {
 impl GridGeometry {
     /// Cells per grid row.
     pub fn cells_wide(&self) -> u32 {
-        self.network_width / WINDOW as u32
+        self.network_width / CELL as u32
     }
 
     /// Cells per grid column.
     pub fn cells_high(&self) -> u32 {
-        self.network_height / WINDOW as u32
+        self.network_height / CELL as u32
     }
 
     /// `original / network` per axis.
@@ -177,7 +176,7 @@ impl GridGeometry {
 
     /// Checks that both sizes are positive and the network size is a multiple of 8.
     pub fn check(&self, image: Image) -> Result<(), FineError> {
-        let w = WINDOW as u32;
+        let w = CELL as u32;
         if self.network_width == 0
             || self.network_height == 0
             || self.network_width % w != 0
@@ -201,10 +200,7 @@ impl GridGeometry {
             return Err(FineError::CellOutOfGrid { image, cell, cells });
         }
         let (row, col) = (cell / wide, cell % wide);
-        Ok((
-            f64::from(col) * WINDOW as f64,
-            f64::from(row) * WINDOW as f64,
-        ))
+        Ok((f64::from(col) * CELL as f64, f64::from(row) * CELL as f64))
     }
 
     /// A network-pixel point to original-image COLMAP pixels (first centre at 0.5),

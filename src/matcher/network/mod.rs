@@ -4,4 +4,4 @@ pub mod weights;
 pub mod xfeat;
 
 pub use weights::{StateDict, Tensor, WeightsError};
-pub use xfeat::{DenseFeatures, LayerTiming, NetworkError, XFeat, DESC_DIM, FINE_WINDOW};
+pub use xfeat::{DenseFeatures, LayerTiming, NetworkError, XFeat, CELL, DESC_DIM, FINE_WINDOW};

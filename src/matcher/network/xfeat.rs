@@ -47,8 +47,10 @@ use crate::matcher::preprocess::{GrayImage32, SIDE_MULTIPLE};
 
 /// Descriptor dimension.
 pub const DESC_DIM: usize = 64;
-/// Fine-head window side (logits are `FINE_WINDOW²` per pair).
-pub const FINE_WINDOW: usize = 8;
+/// XFeat's coarse descriptor cell: one descriptor per 8x8 pixels.
+pub const CELL: usize = 8;
+/// Fine-head window side (logits are `FINE_WINDOW²` per pair): one [`CELL`].
+pub const FINE_WINDOW: usize = CELL;
 
 #[derive(Debug, thiserror::Error)]
 pub enum NetworkError {
@@ -249,7 +251,7 @@ impl XFeat {
             let w = sd.get("keypoint_head.0.layer.0.weight", &[64, 64, 1, 1])?;
             let mean = sd.get("keypoint_head.0.layer.1.running_mean", &[64])?;
             let var = sd.get("keypoint_head.0.layer.1.running_var", &[64])?;
-            let mut c = Conv2d::from_torch(&w.data, None, 64, 1, 8, 8, 0, true);
+            let mut c = Conv2d::from_torch(&w.data, None, 64, 1, CELL, CELL, 0, true);
             c.fold_batch_norm(&mean.data, &var.data);
             c
         };
@@ -302,14 +304,14 @@ impl XFeat {
         total += self.skip1.flops(h / 4, w / 4);
         for (bi, block) in self.blocks.iter().enumerate() {
             if bi == 5 {
-                (h, w) = (height / 8, width / 8);
+                (h, w) = (height / CELL, width / CELL);
             }
             for l in &block.layers {
                 total += l.flops(h, w);
                 (h, w) = l.out_dims(h, w);
             }
         }
-        let (h8, w8) = (height / 8, width / 8);
+        let (h8, w8) = (height / CELL, width / CELL);
         total += self
             .heatmap_head
             .iter()
