@@ -381,189 +381,226 @@ impl<'a> Unpickler<'a> {
     fn run(mut self) -> Result<Value, WeightsError> {
         loop {
             let op = self.u8()?;
-            match op {
-                0x80 => {
-                    // PROTO
-                    let proto = self.u8()?;
-                    if proto > 5 {
-                        return Err(self.err(format!("unsupported pickle protocol {proto}")));
-                    }
-                }
-                0x95 => {
-                    // FRAME
-                    self.take(8)?;
-                }
-                b'.' => return self.pop(), // STOP
-                b'(' => self.stack.push(Value::Mark),
-                b'N' => self.stack.push(Value::None),
-                0x88 => self.stack.push(Value::Bool(true)),
-                0x89 => self.stack.push(Value::Bool(false)),
-                b'K' => {
-                    let v = self.u8()?;
-                    self.stack.push(Value::Int(v as i64));
-                }
-                b'M' => {
-                    let v = self.u16()?;
-                    self.stack.push(Value::Int(v as i64));
-                }
-                b'J' => {
-                    let v = self.u32()? as i32;
-                    self.stack.push(Value::Int(v as i64));
-                }
-                0x8a => {
-                    // LONG1
-                    let n = self.u8()? as usize;
-                    let b = self.take(n)?;
-                    if n > 8 {
-                        return Err(self.err("LONG1 wider than 64 bits"));
-                    }
-                    let mut v: i64 = 0;
-                    for (i, byte) in b.iter().enumerate() {
-                        v |= (*byte as i64) << (8 * i);
-                    }
-                    if n > 0 && n < 8 && b[n - 1] & 0x80 != 0 {
-                        v -= 1i64 << (8 * n);
-                    }
-                    self.stack.push(Value::Int(v));
-                }
-                b'G' => {
-                    let b = self.take(8)?;
-                    let mut a = [0u8; 8];
-                    a.copy_from_slice(b);
-                    self.stack.push(Value::Float(f64::from_be_bytes(a)));
-                }
-                b'X' => {
-                    let n = self.u32()? as usize;
-                    let s = self.utf8(n)?;
-                    self.stack.push(Value::Str(s));
-                }
-                0x8c => {
-                    // SHORT_BINUNICODE
-                    let n = self.u8()? as usize;
-                    let s = self.utf8(n)?;
-                    self.stack.push(Value::Str(s));
-                }
-                b'C' => {
-                    // SHORT_BINBYTES
-                    let n = self.u8()? as usize;
-                    let b = self.take(n)?.to_vec();
-                    self.stack.push(Value::Bytes(b));
-                }
-                b'B' => {
-                    let n = self.u32()? as usize;
-                    let b = self.take(n)?.to_vec();
-                    self.stack.push(Value::Bytes(b));
-                }
-                b'c' => {
-                    let module = self.line()?;
-                    let name = self.line()?;
-                    self.stack.push(Value::Global(module, name));
-                }
-                0x93 => {
-                    // STACK_GLOBAL
-                    let name = self.pop()?;
-                    let module = self.pop()?;
-                    match (module, name) {
-                        (Value::Str(m), Value::Str(n)) => self.stack.push(Value::Global(m, n)),
-                        _ => return Err(self.err("STACK_GLOBAL needs two strings")),
-                    }
-                }
-                b'q' => {
-                    let k = self.u8()? as u32;
-                    self.memo_put(k)?;
-                }
-                b'r' => {
-                    let k = self.u32()?;
-                    self.memo_put(k)?;
-                }
-                0x94 => {
-                    // MEMOIZE
-                    let k = self.memo.len() as u32;
-                    self.memo_put(k)?;
-                }
-                b'h' => {
-                    let k = self.u8()? as u32;
-                    let v = self.memo_get(k)?;
-                    self.stack.push(v);
-                }
-                b'j' => {
-                    let k = self.u32()?;
-                    let v = self.memo_get(k)?;
-                    self.stack.push(v);
-                }
-                b')' => self.stack.push(Value::Tuple(Vec::new())),
-                b't' => {
-                    let items = self.pop_mark()?;
-                    self.stack.push(Value::Tuple(items));
-                }
-                0x85 | 0x86 | 0x87 => {
-                    let n = (op - 0x84) as usize;
-                    if self.stack.len() < n {
-                        return Err(self.err("stack underflow"));
-                    }
-                    let items = self.stack.split_off(self.stack.len() - n);
-                    self.stack.push(Value::Tuple(items));
-                }
-                b']' => self.stack.push(Value::List(Vec::new())),
-                b'}' => self.stack.push(Value::Dict(Vec::new())),
-                b'a' => {
-                    let v = self.pop()?;
-                    match self.top_mut()? {
-                        Value::List(l) => l.push(v),
-                        _ => return Err(self.err("APPEND onto a non-list")),
-                    }
-                }
-                b'e' => {
-                    let items = self.pop_mark()?;
-                    match self.top_mut()? {
-                        Value::List(l) => l.extend(items),
-                        _ => return Err(self.err("APPENDS onto a non-list")),
-                    }
-                }
-                b's' => {
-                    let v = self.pop()?;
-                    let k = self.pop()?;
-                    match self.top_mut()? {
-                        Value::Dict(d) => d.push((k, v)),
-                        _ => return Err(self.err("SETITEM onto a non-dict")),
-                    }
-                }
-                b'u' => {
-                    let items = self.pop_mark()?;
-                    if items.len() % 2 != 0 {
-                        return Err(self.err("SETITEMS with an odd item count"));
-                    }
-                    let mut it = items.into_iter();
-                    let mut pairs = Vec::new();
-                    while let (Some(k), Some(v)) = (it.next(), it.next()) {
-                        pairs.push((k, v));
-                    }
-                    match self.top_mut()? {
-                        Value::Dict(d) => d.extend(pairs),
-                        _ => return Err(self.err("SETITEMS onto a non-dict")),
-                    }
-                }
-                b'b' => {
-                    // BUILD: state for the object below (an OrderedDict's
-                    // `_metadata`); tensors' state is irrelevant here.
-                    self.pop()?;
-                }
-                b'Q' => {
-                    let pid = self.pop()?;
-                    let storage = self.persistent_load(pid)?;
-                    self.stack.push(storage);
-                }
-                b'R' => {
-                    let args = self.pop()?;
-                    let callable = self.pop()?;
-                    let v = self.reduce(callable, args)?;
-                    self.stack.push(v);
-                }
-                other => {
-                    return Err(self.err(format!("unsupported pickle opcode 0x{other:02x}")));
-                }
+            if op == b'.' {
+                return self.pop(); // STOP
+            }
+            let known = self.scalar_op(op)?
+                || self.memo_op(op)?
+                || self.container_op(op)?
+                || self.object_op(op)?;
+            if !known {
+                return Err(self.err(format!("unsupported pickle opcode 0x{op:02x}")));
             }
         }
+    }
+
+    /// Opcodes that push a constant, a number, a string, bytes or a global (and the
+    /// protocol and frame headers); `false` when `op` is none of them.
+    fn scalar_op(&mut self, op: u8) -> Result<bool, WeightsError> {
+        match op {
+            0x80 => {
+                // PROTO
+                let proto = self.u8()?;
+                if proto > 5 {
+                    return Err(self.err(format!("unsupported pickle protocol {proto}")));
+                }
+            }
+            0x95 => {
+                // FRAME
+                self.take(8)?;
+            }
+            b'(' => self.stack.push(Value::Mark),
+            b'N' => self.stack.push(Value::None),
+            0x88 => self.stack.push(Value::Bool(true)),
+            0x89 => self.stack.push(Value::Bool(false)),
+            b'K' => {
+                let v = self.u8()?;
+                self.stack.push(Value::Int(v as i64));
+            }
+            b'M' => {
+                let v = self.u16()?;
+                self.stack.push(Value::Int(v as i64));
+            }
+            b'J' => {
+                let v = self.u32()? as i32;
+                self.stack.push(Value::Int(v as i64));
+            }
+            0x8a => {
+                // LONG1
+                let n = self.u8()? as usize;
+                let b = self.take(n)?;
+                if n > 8 {
+                    return Err(self.err("LONG1 wider than 64 bits"));
+                }
+                let mut v: i64 = 0;
+                for (i, byte) in b.iter().enumerate() {
+                    v |= (*byte as i64) << (8 * i);
+                }
+                if n > 0 && n < 8 && b[n - 1] & 0x80 != 0 {
+                    v -= 1i64 << (8 * n);
+                }
+                self.stack.push(Value::Int(v));
+            }
+            b'G' => {
+                let b = self.take(8)?;
+                let mut a = [0u8; 8];
+                a.copy_from_slice(b);
+                self.stack.push(Value::Float(f64::from_be_bytes(a)));
+            }
+            b'X' => {
+                let n = self.u32()? as usize;
+                let s = self.utf8(n)?;
+                self.stack.push(Value::Str(s));
+            }
+            0x8c => {
+                // SHORT_BINUNICODE
+                let n = self.u8()? as usize;
+                let s = self.utf8(n)?;
+                self.stack.push(Value::Str(s));
+            }
+            b'C' => {
+                // SHORT_BINBYTES
+                let n = self.u8()? as usize;
+                let b = self.take(n)?.to_vec();
+                self.stack.push(Value::Bytes(b));
+            }
+            b'B' => {
+                let n = self.u32()? as usize;
+                let b = self.take(n)?.to_vec();
+                self.stack.push(Value::Bytes(b));
+            }
+            b'c' => {
+                let module = self.line()?;
+                let name = self.line()?;
+                self.stack.push(Value::Global(module, name));
+            }
+            0x93 => {
+                // STACK_GLOBAL
+                let name = self.pop()?;
+                let module = self.pop()?;
+                match (module, name) {
+                    (Value::Str(m), Value::Str(n)) => self.stack.push(Value::Global(m, n)),
+                    _ => return Err(self.err("STACK_GLOBAL needs two strings")),
+                }
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// Memo opcodes (store and fetch); `false` when `op` is none of them.
+    fn memo_op(&mut self, op: u8) -> Result<bool, WeightsError> {
+        match op {
+            b'q' => {
+                let k = self.u8()? as u32;
+                self.memo_put(k)?;
+            }
+            b'r' => {
+                let k = self.u32()?;
+                self.memo_put(k)?;
+            }
+            0x94 => {
+                // MEMOIZE
+                let k = self.memo.len() as u32;
+                self.memo_put(k)?;
+            }
+            b'h' => {
+                let k = self.u8()? as u32;
+                let v = self.memo_get(k)?;
+                self.stack.push(v);
+            }
+            b'j' => {
+                let k = self.u32()?;
+                let v = self.memo_get(k)?;
+                self.stack.push(v);
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// Tuple, list and dict opcodes; `false` when `op` is none of them.
+    fn container_op(&mut self, op: u8) -> Result<bool, WeightsError> {
+        match op {
+            b')' => self.stack.push(Value::Tuple(Vec::new())),
+            b't' => {
+                let items = self.pop_mark()?;
+                self.stack.push(Value::Tuple(items));
+            }
+            0x85 | 0x86 | 0x87 => {
+                let n = (op - 0x84) as usize;
+                if self.stack.len() < n {
+                    return Err(self.err("stack underflow"));
+                }
+                let items = self.stack.split_off(self.stack.len() - n);
+                self.stack.push(Value::Tuple(items));
+            }
+            b']' => self.stack.push(Value::List(Vec::new())),
+            b'}' => self.stack.push(Value::Dict(Vec::new())),
+            b'a' => {
+                let v = self.pop()?;
+                match self.top_mut()? {
+                    Value::List(l) => l.push(v),
+                    _ => return Err(self.err("APPEND onto a non-list")),
+                }
+            }
+            b'e' => {
+                let items = self.pop_mark()?;
+                match self.top_mut()? {
+                    Value::List(l) => l.extend(items),
+                    _ => return Err(self.err("APPENDS onto a non-list")),
+                }
+            }
+            b's' => {
+                let v = self.pop()?;
+                let k = self.pop()?;
+                match self.top_mut()? {
+                    Value::Dict(d) => d.push((k, v)),
+                    _ => return Err(self.err("SETITEM onto a non-dict")),
+                }
+            }
+            b'u' => {
+                let items = self.pop_mark()?;
+                if items.len() % 2 != 0 {
+                    return Err(self.err("SETITEMS with an odd item count"));
+                }
+                let mut it = items.into_iter();
+                let mut pairs = Vec::new();
+                while let (Some(k), Some(v)) = (it.next(), it.next()) {
+                    pairs.push((k, v));
+                }
+                match self.top_mut()? {
+                    Value::Dict(d) => d.extend(pairs),
+                    _ => return Err(self.err("SETITEMS onto a non-dict")),
+                }
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// BUILD, persistent load and REDUCE; `false` when `op` is none of them.
+    fn object_op(&mut self, op: u8) -> Result<bool, WeightsError> {
+        match op {
+            b'b' => {
+                // BUILD: state for the object below (an OrderedDict's
+                // `_metadata`); tensors' state is irrelevant here.
+                self.pop()?;
+            }
+            b'Q' => {
+                let pid = self.pop()?;
+                let storage = self.persistent_load(pid)?;
+                self.stack.push(storage);
+            }
+            b'R' => {
+                let args = self.pop()?;
+                let callable = self.pop()?;
+                let v = self.reduce(callable, args)?;
+                self.stack.push(v);
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
     }
 
     fn persistent_load(&self, pid: Value) -> Result<Value, WeightsError> {
