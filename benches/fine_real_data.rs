@@ -1,7 +1,7 @@
 //! The fine head's window convention measured on a real photo under a known warp.
 //!
-//! Opt-in (slow, needs the data and the XFeat weights):
-//! `cargo test --release --test fine_real_data -- --ignored --nocapture`.
+//! A measurement program (slow, needs the data and the XFeat weights):
+//! `cargo bench --bench fine_real_data`.
 //! When data or weights are missing it fails under `CI=true`, else prints a notice.
 //!
 //! Herz-Jesus-P8 image 0000 at 1024 px is warped by a known similarity H (bilinear,
@@ -11,12 +11,13 @@
 //! grid point is held and B's true point is `H u_A`; the held point is where each
 //! [`WindowOrigin`] puts it. Printed per decoding and origin: the median residual
 //! (true − decoded) per axis and the median error length. Asserted: the default origin's
-//! residual medians are under 0.5 px and its median error is below the wheel's.
+//! residual medians are under 0.5 px and its median error is below the wheel's (a failed
+//! check exits non-zero). What it gave: docs/decisions/142-fine-window-origin.md, 143.
 use nalgebra::{Matrix3, Vector3};
 use std::path::PathBuf;
 use tiepoint::matcher::coarse::{match_coarse, CoarseOptions};
 use tiepoint::matcher::fine::{decode_offset, FineOptions, OffsetDecoding, WindowOrigin};
-use tiepoint::matcher::network::xfeat::XFeat;
+use tiepoint::matcher::network::xfeat::{XFeat, CELL};
 use tiepoint::matcher::preprocess::{load_and_prepare, GrayImage32};
 use tiepoint::matcher::weights_path::resolve_weights;
 
@@ -62,8 +63,35 @@ fn apply(h: &Matrix3<f64>, p: [f64; 2]) -> [f64; 2] {
     [q.x / q.z, q.y / q.z]
 }
 
-#[test]
-#[ignore = "real data; run with -- --ignored"]
+/// Rotation-scale about the centre of a `w × h` image, then a translation: B from A.
+fn similarity(
+    angle_deg: f64,
+    scale: f64,
+    (tx, ty): (f64, f64),
+    (w, h): (f64, f64),
+) -> Matrix3<f64> {
+    let (c, s) = (
+        angle_deg.to_radians().cos() * scale,
+        angle_deg.to_radians().sin() * scale,
+    );
+    let (cx, cy) = (w / 2.0, h / 2.0);
+    Matrix3::new(
+        c,
+        -s,
+        cx - c * cx + s * cy + tx,
+        s,
+        c,
+        cy - s * cx - c * cy + ty,
+        0.0,
+        0.0,
+        1.0,
+    )
+}
+
+fn main() {
+    window_convention_under_a_known_warp();
+}
+
 fn window_convention_under_a_known_warp() {
     let path = PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -82,23 +110,7 @@ fn window_convention_under_a_known_warp() {
     let mut all_ok = true;
     for (angle_deg, scale, tx, ty) in [(4.0f64, 1.06f64, 13.3f64, -7.6f64), (-7.0, 0.93, -5.2, 9.7)]
     {
-        let (c, s) = (
-            angle_deg.to_radians().cos() * scale,
-            angle_deg.to_radians().sin() * scale,
-        );
-        let (cx, cy) = (w / 2.0, h / 2.0);
-        // Rotation-scale about the centre, then a translation: B from A.
-        let b_from_a = Matrix3::new(
-            c,
-            -s,
-            cx - c * cx + s * cy + tx,
-            s,
-            c,
-            cy - s * cx - c * cy + ty,
-            0.0,
-            0.0,
-            1.0,
-        );
+        let b_from_a = similarity(angle_deg, scale, (tx, ty), (w, h));
         let a_from_b = b_from_a.try_inverse().unwrap();
         let b_img = warp(&a_img, &b_from_a);
         let fa_all = net.dense_features(&a_img).unwrap();
@@ -106,7 +118,7 @@ fn window_convention_under_a_known_warp() {
         let m = match_coarse(&fa_all.desc, &fb_all.desc, DIM, &CoarseOptions::default()).unwrap();
         let corner = |idx: u32, w8: usize| {
             let (r, c) = (idx as usize / w8, idx as usize % w8);
-            [8.0 * c as f64, 8.0 * r as f64]
+            [(CELL * c) as f64, (CELL * r) as f64]
         };
         // Coarse matches whose exact counterpart lies in the matched cell's window region.
         let fa: Vec<f32> = m

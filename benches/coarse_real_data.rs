@@ -1,22 +1,24 @@
 //! Coarse and fine matching settings measured on real descriptors: XFeat (Rust) on
 //! `../shared/data/strecha/Herz-Jesus-P8`, judged by the ground-truth epipolar geometry.
 //!
-//! Slow and data-bound, so opt-in:
-//! `cargo test --release --test coarse_real_data -- --ignored --nocapture`
+//! A measurement program, slow and data-bound: `cargo bench --bench coarse_real_data`
 //! (`TIEPOINT_MAX_IMAGE_SIZE`, default 1024). Needs the data and the XFeat weights
-//! (`--weights`/`$TIEPOINT_WEIGHTS`/`$TIEPOINT_CACHE/xfeat.pt`); when either is missing it
+//! (`$TIEPOINT_WEIGHTS`/`$TIEPOINT_CACHE/xfeat.pt`); when either is missing it
 //! fails under `CI=true` and otherwise prints a notice and returns.
 //!
 //! Per setting it prints the coarse match count and the share of matches whose points
 //! lie within one cell (8 network px, in original pixels) of the GT epipolar lines; for
 //! the fine stage, the median symmetric epipolar distance per decoding and window origin.
+//! It ends with the check that the default setting gives many consistent matches on the
+//! adjacent pair and the paper's τ far fewer (a failed check exits non-zero). What it
+//! gave: docs/decisions/140-coarse-normalised-temperature.md, 142 and 143.
 use nalgebra::{Matrix3, Vector3};
 use std::path::{Path, PathBuf};
-use tiepoint::matcher::coarse::{match_coarse, CoarseOptions};
+use tiepoint::matcher::coarse::{match_coarse, CoarseMatch, CoarseOptions};
 use tiepoint::matcher::fine::{
     refine_bidirectional, FineMatch, FineOptions, GridGeometry, OffsetDecoding, WindowOrigin,
 };
-use tiepoint::matcher::network::xfeat::XFeat;
+use tiepoint::matcher::network::xfeat::{XFeat, CELL};
 use tiepoint::matcher::preprocess::{load_and_prepare, Prepared};
 use tiepoint::matcher::weights_path::resolve_weights;
 
@@ -104,8 +106,10 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-#[test]
-#[ignore = "real data; run with -- --ignored"]
+fn main() {
+    settings_on_herz_jesus();
+}
+
 fn settings_on_herz_jesus() {
     let root = PathBuf::from(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -123,7 +127,24 @@ fn settings_on_herz_jesus() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(1024);
     let net = XFeat::load(&weights).unwrap();
-    let views: Vec<View> = (0..4)
+    let views = load_views(&root, max_size, &net);
+    let (default_stats, paper_count) = coarse_settings(&views);
+    fine_stage(&net, &views, &default_stats);
+    // The default setting must give many geometrically consistent matches on the
+    // adjacent pair, and the paper's τ = 0.1 on normalised descriptors far fewer.
+    let (_, _, m01, share01) = &default_stats[0];
+    assert!(m01.len() > 1_000, "default: {} matches on 0-1", m01.len());
+    assert!(*share01 > 0.8, "default: {share01:.3} consistent on 0-1");
+    assert!(
+        paper_count * 4 < m01.len(),
+        "τ = 0.1 normalised kept {paper_count}, default {}",
+        m01.len()
+    );
+}
+
+/// Images 0–3 through the network, with their ground-truth cameras.
+fn load_views(root: &Path, max_size: u32, net: &XFeat) -> Vec<View> {
+    (0..4)
         .map(|k| {
             let name = format!("{k:04}.jpg");
             let prepared = load_and_prepare(&root.join("images").join(&name), max_size).unwrap();
@@ -135,7 +156,15 @@ fn settings_on_herz_jesus() {
                 prepared,
             }
         })
-        .collect();
+        .collect()
+}
+
+/// The coarse matches of the default setting per pair, with their consistent share.
+type DefaultStats = Vec<(usize, usize, Vec<CoarseMatch>, f64)>;
+
+/// Every coarse setting on every pair, printed; the default's matches and the paper
+/// setting's count on pair 0-1 come back.
+fn coarse_settings(views: &[View]) -> (DefaultStats, usize) {
     let raw = |t: f32| CoarseOptions {
         temperature: t,
         ..CoarseOptions::raw_as_trained()
@@ -165,16 +194,19 @@ fn settings_on_herz_jesus() {
             let m = match_coarse(&va.desc, &vb.desc, DIM, opts).unwrap();
             let secs = t0.elapsed().as_secs_f64();
             // A's cell centre, B's cell corner: within one cell of the true geometry.
-            let tol = 8.0 * va.prepared.scale_x.max(vb.prepared.scale_x);
+            let tol = CELL as f64 * va.prepared.scale_x.max(vb.prepared.scale_x);
             let good = m
                 .iter()
                 .filter(|c| {
                     let (ra, ca) = (c.idx_a as usize / va.w8, c.idx_a as usize % va.w8);
                     let (rb, cb) = (c.idx_b as usize / vb.w8, c.idx_b as usize % vb.w8);
+                    let cell = CELL as f64;
                     let pa = va
                         .prepared
-                        .net_to_colmap(8.0 * ca as f64 + 3.5, 8.0 * ra as f64 + 3.5);
-                    let pb = vb.prepared.net_to_colmap(8.0 * cb as f64, 8.0 * rb as f64);
+                        .net_to_colmap(cell * ca as f64 + 3.5, cell * ra as f64 + 3.5);
+                    let pb = vb
+                        .prepared
+                        .net_to_colmap(cell * cb as f64, cell * rb as f64);
                     epipolar_px(&f, [pa.0, pa.1], [pb.0, pb.1]) < tol
                 })
                 .count();
@@ -195,8 +227,12 @@ fn settings_on_herz_jesus() {
             }
         }
     }
-    // Fine stage on the default coarse matches: both head directions, every decoding.
-    for (ia, ib, m, _) in &default_stats {
+    (default_stats, paper_count)
+}
+
+/// Fine stage on the default coarse matches: both head directions, every decoding.
+fn fine_stage(net: &XFeat, views: &[View], default_stats: &DefaultStats) {
+    for (ia, ib, m, _) in default_stats {
         let (va, vb) = (&views[*ia], &views[*ib]);
         let f = fundamental_b_from_a(&va.camera, &vb.camera);
         let gather = |v: &View, idx: &mut dyn Iterator<Item = usize>| -> Vec<f32> {
@@ -245,14 +281,4 @@ fn settings_on_herz_jesus() {
             }
         }
     }
-    // The default setting must give many geometrically consistent matches on the
-    // adjacent pair, and the paper's τ = 0.1 on normalised descriptors far fewer.
-    let (_, _, m01, share01) = &default_stats[0];
-    assert!(m01.len() > 1_000, "default: {} matches on 0-1", m01.len());
-    assert!(*share01 > 0.8, "default: {share01:.3} consistent on 0-1");
-    assert!(
-        paper_count * 4 < m01.len(),
-        "τ = 0.1 normalised kept {paper_count}, default {}",
-        m01.len()
-    );
 }
