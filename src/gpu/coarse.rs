@@ -15,10 +15,9 @@
 //!   winner) that the CPU merges (f64 log-sum-exp; argmax in chunk order, so the
 //!   lowest index wins ties). GPU memory is O((N + M)·d + N·M/256); the N×M matrix is
 //!   never stored.
-//! - Measured on Mesa lavapipe: one invocation walking all M columns (no chunks)
-//!   returned row sums that lacked part of the columns once M exceeded about 1,000
-//!   (log-sum-exp short by up to 19 at M = 4,800, deterministic), while the same kernel
-//!   on 768 columns agreed with the CPU; with 256-column chunks it agrees at 4,800.
+//! - Columns in chunks, never all M in one invocation: on Mesa lavapipe an unchunked
+//!   walk returned wrong row sums once M passed about 1,000 (see
+//!   docs/decisions/145-gpu-coarse-column-chunks.md).
 //! - The mutual check and `P` (f64 dot product, the merged f64 normalisers) run on the
 //!   CPU.
 //!

@@ -17,11 +17,13 @@
 //! [`Backend`]: `gpu` fails when no adapter exists, `auto` falls back to the CPU and says
 //! so. `auto` takes a hardware adapter only: a software one (Mesa's lavapipe, wgpu's
 //! device type `Cpu`) runs on the same CPU cores as the CPU path, slower, so `auto`
-//! runs the CPU path beside it and only `--device gpu` uses it (as the tests do).
+//! runs the CPU path beside it and only `--device gpu` uses it (as the tests do; see
+//! docs/decisions/146-gpu-software-vulkan-speed.md).
 //! [`GpuMatcher`] is the backend `tiepoint match` hands to the pipeline
-//! (`matcher::pipeline::MatchCompute`): backbone, coarse and fine head on the GPU. Agreement with the CPU path (within 1e-3 relative; coarse match sets identical
-//! but for ties) is checked by `tests/gpu_*.rs`, on software Vulkan (Mesa lavapipe)
-//! where no GPU exists.
+//! (`matcher::pipeline::MatchCompute`): backbone, coarse and fine head on the GPU.
+//! Agreement with the CPU path (within 1e-3 relative; coarse match sets identical but
+//! for ties) is checked by `tests/gpu_*.rs`, on software Vulkan (Mesa lavapipe) where no
+//! GPU exists.
 pub mod coarse;
 mod context;
 pub mod conv;

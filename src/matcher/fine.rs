@@ -8,15 +8,11 @@
 //! `training/losses.py::coordinate_classification_loss` are `x + 8y` with
 //! `(x, y) = floor(position − cell origin)`).
 //!
-//! # The convention, measured
-//! Which point of B's cell is "B's grid point" was measured, not assumed
-//! (`tests/fine_real_data.rs`: a Herz-Jesus photo at 1024 px warped by two known
-//! similarities, XFeat run in Rust on both, ~6,000–7,000 correct coarse matches per warp
-//! and direction). With B's point taken at its cell *corner* `8·col` and A's bin `x` at
-//! `8·col + x + 0.5`, the residual (true − decoded) had medians of −2.7 to −3.9 px per axis,
-//! varying with the warp; with B's point at its cell *centre* `8·col + 3.5` it was
-//! −0.03 to +0.07 px (x) and +0.17 to +0.26 px (y) in all four warp × direction cases.
-//! So ([`WindowOrigin::CentreHeld`], the default):
+//! # The convention (decided by measurement)
+//! Which point of B's cell is "B's grid point" was measured under known warps, not
+//! assumed: B's cell centre fits them to a quarter of a pixel, its corner is 3–4 px off
+//! (see docs/decisions/142-fine-window-origin.md). So ([`WindowOrigin::CentreHeld`], the
+//! default):
 //! - the held point is its cell's centre, `(8·col + 3.5, 8·row + 3.5)`;
 //! - the moved point is `(8·col + x + 0.5, 8·row + y + 0.5)` for window cell `(x, y)`
 //!   (bin `x` covers `[x, x+1)` pixels from the cell's first pixel; its middle is used).
@@ -24,21 +20,14 @@
 //! The wheel's inference (`xfeat.py::subpix_softmax2d` and `refine_matches`) holds the
 //! point at the corner `8·col` and puts bin `x` at `8·col + x − 4`
 //! ([`WindowOrigin::WheelCentred`], kept for comparison): relative to ours the moved point
-//! is 1 px short per axis. Median error length under the same warps (network pixels):
-//! 0.75–0.95 px with ours, 1.5–2.1 px with the wheel's. On real Herz-Jesus-P8 pairs at
-//! 1024 px (`tests/coarse_real_data.rs`, ground-truth cameras) the median epipolar
-//! distance of the fine matches was 1.9–2.1 px (original 3072-px pixels) with ours and
-//! 3.9–4.7 px with the wheel's.
+//! is 1 px short per axis.
 //!
 //! # Decoding
 //! `p = softmax(scale · logits)` with scale 3 (the wheel's); `P_f = max_k p_k`; a match is
 //! kept when `P_f > threshold` (XFeat 0.25, the paper's θf = 0.1). The window cell is the
-//! soft-argmax `Σ p_k (x_k, y_k)` (the wheel's), the argmax (lowest index on ties), or the
-//! soft-argmax over the 3×3 cells around the argmax. Under the known warps the three
-//! gave the same median residuals to 0.03 px; the argmax's median error was 0.05–0.07 px
-//! larger. On Herz-Jesus-P8 (4 pairs, 1024 px) the paper's θf = 0.1 kept 24–38 % more
-//! fine matches than XFeat's 0.25, at a median epipolar distance 0.15–0.3 px larger
-//! (original pixels).
+//! soft-argmax `Σ p_k (x_k, y_k)` (the wheel's, the default: the three gave the same
+//! residuals), the argmax (lowest index on ties), or the soft-argmax over the 3×3 cells
+//! around the argmax; see docs/decisions/143-fine-decoding-and-threshold.md.
 //!
 //! # Bidirectional, two anchors
 //! `MLP(f_A, f_B)` gives a correspondence anchored on B: B's point is held on its grid
@@ -79,7 +68,7 @@ pub enum OffsetDecoding {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WindowOrigin {
     /// Held point at the cell centre `+3.5`; cell `(x, y)` at `(x + 0.5, y + 0.5)`.
-    /// Measured under known warps (residual medians ≤ 0.26 px).
+    /// Fits known warps (see docs/decisions/142-fine-window-origin.md).
     CentreHeld,
     /// Held point at the corner `+0`; cell `(x, y)` at `(x − 4, y − 4)` (the wheel's
     /// inference).
@@ -105,7 +94,8 @@ pub struct FineOptions {
     pub threshold: f32,
     /// Default [`OffsetDecoding::SoftArgmax`] (the wheel's).
     pub decoding: OffsetDecoding,
-    /// Default [`WindowOrigin::CentreHeld`] (measured).
+    /// Default [`WindowOrigin::CentreHeld`] (measured, see
+    /// docs/decisions/142-fine-window-origin.md).
     pub origin: WindowOrigin,
 }
 

@@ -202,12 +202,8 @@ impl Conv2d {
 
 /// Layers with at most this many input channels and 4, 8 or 24 outputs
 /// (XFeat's `block1`, `block2` and `skip1`) run as a direct convolution: the
-/// output is too narrow for an sgemm kernel to run near its rate. Measured
-/// single-threaded (CPU time, 3×3, 30 repetitions): 24→24 at 256×192 ran at
-/// 61–64 GFLOP/s direct against 51–53 through im2col + gemm; 8→8 and 8→24
-/// at 512×384 ran at 45–57 GFLOP/s direct. (Through im2col + gemm, the
-/// first backbone benchmark measured 15 and 36 GFLOP/s for those two layers,
-/// wall time on two threads.)
+/// output is too narrow for an sgemm kernel to run near its rate (see
+/// docs/decisions/144-direct-convolution-narrow-layers.md).
 const DIRECT_MAX_C_IN: usize = 24;
 
 /// Direct convolution vectorised across the `CO` output channels: per output
