@@ -109,7 +109,8 @@ fn torch_ms(
     }
 }
 
-fn main() {
+/// `--threads N`, `--reps N`, `--sizes WxH,...` (see the module docs).
+fn parse_args() -> (usize, usize, Vec<(usize, usize)>) {
     let mut threads = 2usize;
     let mut reps = 5usize;
     let mut sizes = vec![(1024usize, 768usize), (1440, 1056)];
@@ -139,6 +140,105 @@ fn main() {
         }
         i += 1;
     }
+    (threads, reps, sizes)
+}
+
+/// The fine head on a batch of descriptor pairs, as after coarse matching.
+fn fine_head_rate(net: &XFeat) {
+    let n = 8192;
+    let mut rng = Rng::new(3);
+    let fa: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
+    let fb: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
+    net.fine_logits(&fa, &fb, n).expect("fine head");
+    let mut best = f64::MAX;
+    for _ in 0..3 {
+        let t = Instant::now();
+        std::hint::black_box(net.fine_logits(&fa, &fb, n).expect("fine head"));
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    let flops = 2.0 * n as f64 * (128.0 * 512.0 + 3.0 * 512.0 * 512.0 + 512.0 * 64.0);
+    println!(
+        "fine head: {n} pairs in {:.1} ms ({:.2} us/pair, {:.1} GFLOP/s)",
+        best * 1e3,
+        best * 1e6 / n as f64,
+        flops / best / 1e9
+    );
+}
+
+/// One size: the Rust forward's times and per-layer rates, then the torch reference's.
+fn backbone_at(
+    net: &XFeat,
+    (w, h): (usize, usize),
+    threads: usize,
+    reps: usize,
+    peak: f64,
+    weights: &std::path::Path,
+) {
+    let mut rng = Rng::new(0);
+    let gray = GrayImage32::new(
+        w as u32,
+        h as u32,
+        (0..w * h).map(|_| rng.uniform() as f32).collect(),
+    )
+    .expect("image");
+    net.dense_features(&gray).expect("warm-up");
+    let mut times = Vec::new();
+    let cpu0 = process_cpu_seconds();
+    for _ in 0..reps {
+        let t = Instant::now();
+        let f = net.dense_features(&gray).expect("forward");
+        times.push(t.elapsed().as_secs_f64());
+        std::hint::black_box(f);
+    }
+    let rust_cpu = cpu0
+        .zip(process_cpu_seconds())
+        .map(|(a, b)| (b - a) / reps as f64);
+    let rust_min = times.iter().copied().fold(f64::MAX, f64::min);
+    let rust_s = median(times);
+    let flops = net.conv_flops(w, h);
+    println!(
+        "{w}x{h}: rust median {:.1} ms/image (min {:.1}), conv {:.2} GFLOP -> {:.1} GFLOP/s at the min ({:.0}% of sgemm)",
+        rust_s * 1e3,
+        rust_min * 1e3,
+        flops / 1e9,
+        flops / rust_min / 1e9,
+        100.0 * flops / rust_min / 1e9 / peak
+    );
+    if let Some(c) = rust_cpu {
+        println!(
+            "  rust cpu {:.1} ms/image (user+system, all threads)",
+            c * 1e3
+        );
+    }
+    let (_, prof) = net
+        .dense_features_profiled(&gray)
+        .expect("profiled forward");
+    for t in &prof {
+        if t.flops > 0.0 {
+            println!(
+                "    {:<16} {:7.2} ms {:7.3} GFLOP {:6.1} GFLOP/s",
+                t.name,
+                t.seconds * 1e3,
+                t.flops / 1e9,
+                t.flops / t.seconds / 1e9
+            );
+        } else {
+            println!("    {:<16} {:7.2} ms", t.name, t.seconds * 1e3);
+        }
+    }
+    if let Some((tmed, tmin)) = torch_ms(w, h, threads, reps, weights) {
+        println!(
+            "{w}x{h}: torch median {tmed:.1} ms/image (min {tmin:.1}); rust/torch time ratio: \
+             median {:.3}, min {:.3} (speed-up {:.2}x at the min)",
+            rust_s * 1e3 / tmed,
+            rust_min * 1e3 / tmin,
+            tmin / (rust_min * 1e3)
+        );
+    }
+}
+
+fn main() {
+    let (threads, reps, sizes) = parse_args();
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build_global()
@@ -153,88 +253,8 @@ fn main() {
     let net = XFeat::load(&weights).expect("load weights");
     let peak = sgemm_gflops(threads);
     println!("threads {threads}; sgemm (gemm crate, 1024^3): {peak:.1} GFLOP/s");
-    {
-        // Fine head on a batch of descriptor pairs, as after coarse matching.
-        let n = 8192;
-        let mut rng = Rng::new(3);
-        let fa: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
-        let fb: Vec<f32> = (0..n * 64).map(|_| rng.normal() as f32).collect();
-        net.fine_logits(&fa, &fb, n).expect("fine head");
-        let mut best = f64::MAX;
-        for _ in 0..3 {
-            let t = Instant::now();
-            std::hint::black_box(net.fine_logits(&fa, &fb, n).expect("fine head"));
-            best = best.min(t.elapsed().as_secs_f64());
-        }
-        let flops = 2.0 * n as f64 * (128.0 * 512.0 + 3.0 * 512.0 * 512.0 + 512.0 * 64.0);
-        println!(
-            "fine head: {n} pairs in {:.1} ms ({:.2} us/pair, {:.1} GFLOP/s)",
-            best * 1e3,
-            best * 1e6 / n as f64,
-            flops / best / 1e9
-        );
-    }
-    for (w, h) in sizes {
-        let mut rng = Rng::new(0);
-        let gray = GrayImage32::new(
-            w as u32,
-            h as u32,
-            (0..w * h).map(|_| rng.uniform() as f32).collect(),
-        )
-        .expect("image");
-        net.dense_features(&gray).expect("warm-up");
-        let mut times = Vec::new();
-        let cpu0 = process_cpu_seconds();
-        for _ in 0..reps {
-            let t = Instant::now();
-            let f = net.dense_features(&gray).expect("forward");
-            times.push(t.elapsed().as_secs_f64());
-            std::hint::black_box(f);
-        }
-        let rust_cpu = cpu0
-            .zip(process_cpu_seconds())
-            .map(|(a, b)| (b - a) / reps as f64);
-        let rust_min = times.iter().copied().fold(f64::MAX, f64::min);
-        let rust_s = median(times);
-        let flops = net.conv_flops(w, h);
-        println!(
-            "{w}x{h}: rust median {:.1} ms/image (min {:.1}), conv {:.2} GFLOP -> {:.1} GFLOP/s at the min ({:.0}% of sgemm)",
-            rust_s * 1e3,
-            rust_min * 1e3,
-            flops / 1e9,
-            flops / rust_min / 1e9,
-            100.0 * flops / rust_min / 1e9 / peak
-        );
-        if let Some(c) = rust_cpu {
-            println!(
-                "  rust cpu {:.1} ms/image (user+system, all threads)",
-                c * 1e3
-            );
-        }
-        let (_, prof) = net
-            .dense_features_profiled(&gray)
-            .expect("profiled forward");
-        for t in &prof {
-            if t.flops > 0.0 {
-                println!(
-                    "    {:<16} {:7.2} ms {:7.3} GFLOP {:6.1} GFLOP/s",
-                    t.name,
-                    t.seconds * 1e3,
-                    t.flops / 1e9,
-                    t.flops / t.seconds / 1e9
-                );
-            } else {
-                println!("    {:<16} {:7.2} ms", t.name, t.seconds * 1e3);
-            }
-        }
-        if let Some((tmed, tmin)) = torch_ms(w, h, threads, reps, &weights) {
-            println!(
-                "{w}x{h}: torch median {tmed:.1} ms/image (min {tmin:.1}); rust/torch time ratio: \
-                 median {:.3}, min {:.3} (speed-up {:.2}x at the min)",
-                rust_s * 1e3 / tmed,
-                rust_min * 1e3 / tmin,
-                tmin / (rust_min * 1e3)
-            );
-        }
+    fine_head_rate(&net);
+    for size in sizes {
+        backbone_at(&net, size, threads, reps, peak, &weights);
     }
 }

@@ -10,18 +10,16 @@
 //! `tiepoint match --rotation none` does. Pairs per second = N / (all of it); the
 //! matching-only rate (features cached, as for an image's later pairs) is printed too.
 //! Inputs: overlapping views (shifted by (24, 16) px each) of one seeded synthetic
-//! texture at the network size (default 1440x1056, a 4:3 photo at the paper's 1440 px). Prints the adapter; on a
-//! machine without a GPU that is Mesa's software Vulkan (lavapipe), which runs on the
-//! CPU cores and says nothing of GPU speed. Measured there (2 cores shared with other
-//! work, load about 20): at 640x480 with `--pairs 2`, lavapipe 0.0118 pairs/s against
-//! the CPU path's 2.41 pairs/s (descriptors agreeing to 1.1e-6 relative, coarse sets
-//! identical); at 1440x1056 a lavapipe run did not finish in 20 minutes (coarse work
-//! grows with the square of the cells, ~24x that of 640x480). Weights are found as the binary finds them.
+//! texture at the network size (default 1440x1056, a 4:3 photo at the paper's 1440 px).
+//! Prints the adapter; on a machine without a GPU that is Mesa's software Vulkan
+//! (lavapipe), which runs on the CPU cores and says nothing of GPU speed (what it gave:
+//! docs/decisions/146-gpu-software-vulkan-speed.md). Weights are found as the binary
+//! finds them.
 use std::time::Instant;
 
 use tiepoint::gpu::{self, GpuBackbone, GpuContext, GpuFineHead};
 use tiepoint::matcher::coarse::{self, CoarseMatch, CoarseOptions};
-use tiepoint::matcher::network::{StateDict, XFeat, DESC_DIM};
+use tiepoint::matcher::network::{StateDict, XFeat, CELL, DESC_DIM};
 use tiepoint::matcher::preprocess::GrayImage32;
 use tiepoint::matcher::weights_path::resolve_weights;
 use tiepoint::util::rng::Rng;
@@ -97,7 +95,8 @@ fn report(label: &str, runs: &[Times], pairs: usize) {
     );
 }
 
-fn main() {
+/// `--size WxH`, `--reps N`, `--pairs N` (see the module docs).
+fn parse_args() -> ((usize, usize), usize, usize) {
     let args: Vec<String> = std::env::args().collect();
     let mut size = (1440usize, 1056usize);
     let mut reps = 1usize;
@@ -123,6 +122,136 @@ fn main() {
         }
         i += 1;
     }
+    (size, reps, pairs)
+}
+
+/// Backbone, coarse and fine head on the GPU, `reps` times over the chain of views.
+fn gpu_runs(
+    ctx: &GpuContext,
+    gpu_net: &GpuBackbone,
+    head: &GpuFineHead,
+    views: &[GrayImage32],
+    opts: &CoarseOptions,
+    reps: usize,
+) -> Vec<Times> {
+    let mut gpu_runs = Vec::new();
+    for _ in 0..reps {
+        let mut times = Times::default();
+        let t = Instant::now();
+        let descs: Vec<Vec<f32>> = views
+            .iter()
+            .map(|v| {
+                gpu_net
+                    .descriptors(&ctx, v)
+                    .unwrap_or_else(|e| panic!("{e}"))
+                    .desc
+            })
+            .collect();
+        times.backbone = t.elapsed().as_secs_f64();
+        for pair in descs.windows(2) {
+            let (da, db) = (&pair[0], &pair[1]);
+            let t = Instant::now();
+            let m =
+                gpu::match_coarse(&ctx, da, db, DESC_DIM, opts).unwrap_or_else(|e| panic!("{e}"));
+            times.coarse += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let (fa, fb) = gather(&m, da, db);
+            let _ab = head
+                .logits(&ctx, &fa, &fb, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let _ba = head
+                .logits(&ctx, &fb, &fa, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            times.fine += t.elapsed().as_secs_f64();
+            times.matches += m.len();
+        }
+        gpu_runs.push(times);
+    }
+    gpu_runs
+}
+
+/// The same work on the CPU path.
+fn cpu_runs(
+    cpu_net: &XFeat,
+    views: &[GrayImage32],
+    opts: &CoarseOptions,
+    reps: usize,
+) -> Vec<Times> {
+    let mut cpu_runs = Vec::new();
+    for _ in 0..reps {
+        let mut times = Times::default();
+        let t = Instant::now();
+        let descs: Vec<Vec<f32>> = views
+            .iter()
+            .map(|v| {
+                cpu_net
+                    .dense_features(v)
+                    .unwrap_or_else(|e| panic!("{e}"))
+                    .desc
+            })
+            .collect();
+        times.backbone = t.elapsed().as_secs_f64();
+        for pair in descs.windows(2) {
+            let (da, db) = (&pair[0], &pair[1]);
+            let t = Instant::now();
+            let m = coarse::match_coarse(da, db, DESC_DIM, opts).unwrap_or_else(|e| panic!("{e}"));
+            times.coarse += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let (fa, fb) = gather(&m, da, db);
+            let _ab = cpu_net
+                .fine_logits(&fa, &fb, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let _ba = cpu_net
+                .fine_logits(&fb, &fa, m.len())
+                .unwrap_or_else(|e| panic!("{e}"));
+            times.fine += t.elapsed().as_secs_f64();
+            times.matches += m.len();
+        }
+        cpu_runs.push(times);
+    }
+    cpu_runs
+}
+
+/// Agreement of the GPU with the CPU at this size (the tests check it at 256x192).
+fn agreement(
+    ctx: &GpuContext,
+    gpu_net: &GpuBackbone,
+    cpu_net: &XFeat,
+    (ia, ib): (&GrayImage32, &GrayImage32),
+    opts: &CoarseOptions,
+) {
+    let ga = gpu_net
+        .descriptors(&ctx, ia)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let ca = cpu_net.dense_features(ia).unwrap_or_else(|e| panic!("{e}"));
+    let cb = cpu_net.dense_features(ib).unwrap_or_else(|e| panic!("{e}"));
+    let scale = ca.desc.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let worst = ga
+        .desc
+        .iter()
+        .zip(&ca.desc)
+        .fold(0.0f32, |m, (g, c)| m.max((g - c).abs()));
+    println!(
+        "agreement: descriptors max |gpu - cpu| / max |cpu| = {:.3e}",
+        worst / scale
+    );
+    let mc =
+        coarse::match_coarse(&ca.desc, &cb.desc, DESC_DIM, opts).unwrap_or_else(|e| panic!("{e}"));
+    let mg = gpu::match_coarse(&ctx, &ca.desc, &cb.desc, DESC_DIM, opts)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let same = mg
+        .iter()
+        .filter(|g| mc.iter().any(|c| c.idx_a == g.idx_a && c.idx_b == g.idx_b))
+        .count();
+    println!(
+        "agreement: coarse on the CPU's descriptors: {} CPU, {} GPU, {same} in both",
+        mc.len(),
+        mg.len()
+    );
+}
+
+fn main() {
+    let (size, reps, pairs) = parse_args();
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
         let dir = std::env::temp_dir().join("tiepoint-xdg-runtime");
         let _ = std::fs::create_dir_all(&dir);
@@ -145,113 +274,22 @@ fn main() {
     let (ia, ib) = (&views[0], &views[1]);
     println!(
         "network input {w}x{h}, {} cells per image, {pairs} pair(s), {reps} rep(s), best of reps",
-        (w / 8) * (h / 8)
+        (w / CELL) * (h / CELL)
     );
     let opts = CoarseOptions::default();
 
     // Warm-up: compiles the GPU pipelines' driver code.
     let _ = gpu_net.descriptors(&ctx, &crop(&big, bw, 0, 0, 64, 64));
 
-    let mut gpu_runs = Vec::new();
-    for _ in 0..reps {
-        let mut times = Times::default();
-        let t = Instant::now();
-        let descs: Vec<Vec<f32>> = views
-            .iter()
-            .map(|v| {
-                gpu_net
-                    .descriptors(&ctx, v)
-                    .unwrap_or_else(|e| panic!("{e}"))
-                    .desc
-            })
-            .collect();
-        times.backbone = t.elapsed().as_secs_f64();
-        for pair in descs.windows(2) {
-            let (da, db) = (&pair[0], &pair[1]);
-            let t = Instant::now();
-            let m =
-                gpu::match_coarse(&ctx, da, db, DESC_DIM, &opts).unwrap_or_else(|e| panic!("{e}"));
-            times.coarse += t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            let (fa, fb) = gather(&m, da, db);
-            let _ab = head
-                .logits(&ctx, &fa, &fb, m.len())
-                .unwrap_or_else(|e| panic!("{e}"));
-            let _ba = head
-                .logits(&ctx, &fb, &fa, m.len())
-                .unwrap_or_else(|e| panic!("{e}"));
-            times.fine += t.elapsed().as_secs_f64();
-            times.matches += m.len();
-        }
-        gpu_runs.push(times);
-    }
+    let gpu_runs = gpu_runs(&ctx, &gpu_net, &head, &views, &opts, reps);
     report(&format!("GPU ({})", ctx.adapter().name), &gpu_runs, pairs);
 
-    let mut cpu_runs = Vec::new();
-    for _ in 0..reps {
-        let mut times = Times::default();
-        let t = Instant::now();
-        let descs: Vec<Vec<f32>> = views
-            .iter()
-            .map(|v| {
-                cpu_net
-                    .dense_features(v)
-                    .unwrap_or_else(|e| panic!("{e}"))
-                    .desc
-            })
-            .collect();
-        times.backbone = t.elapsed().as_secs_f64();
-        for pair in descs.windows(2) {
-            let (da, db) = (&pair[0], &pair[1]);
-            let t = Instant::now();
-            let m = coarse::match_coarse(da, db, DESC_DIM, &opts).unwrap_or_else(|e| panic!("{e}"));
-            times.coarse += t.elapsed().as_secs_f64();
-            let t = Instant::now();
-            let (fa, fb) = gather(&m, da, db);
-            let _ab = cpu_net
-                .fine_logits(&fa, &fb, m.len())
-                .unwrap_or_else(|e| panic!("{e}"));
-            let _ba = cpu_net
-                .fine_logits(&fb, &fa, m.len())
-                .unwrap_or_else(|e| panic!("{e}"));
-            times.fine += t.elapsed().as_secs_f64();
-            times.matches += m.len();
-        }
-        cpu_runs.push(times);
-    }
+    let cpu_runs = cpu_runs(&cpu_net, &views, &opts, reps);
     report(
         "CPU (dense_features includes the heatmap and keypoint heads)",
         &cpu_runs,
         pairs,
     );
 
-    // Agreement at this size (the tests check it at 256x192).
-    let ga = gpu_net
-        .descriptors(&ctx, ia)
-        .unwrap_or_else(|e| panic!("{e}"));
-    let ca = cpu_net.dense_features(ia).unwrap_or_else(|e| panic!("{e}"));
-    let cb = cpu_net.dense_features(ib).unwrap_or_else(|e| panic!("{e}"));
-    let scale = ca.desc.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-    let worst = ga
-        .desc
-        .iter()
-        .zip(&ca.desc)
-        .fold(0.0f32, |m, (g, c)| m.max((g - c).abs()));
-    println!(
-        "agreement: descriptors max |gpu - cpu| / max |cpu| = {:.3e}",
-        worst / scale
-    );
-    let mc =
-        coarse::match_coarse(&ca.desc, &cb.desc, DESC_DIM, &opts).unwrap_or_else(|e| panic!("{e}"));
-    let mg = gpu::match_coarse(&ctx, &ca.desc, &cb.desc, DESC_DIM, &opts)
-        .unwrap_or_else(|e| panic!("{e}"));
-    let same = mg
-        .iter()
-        .filter(|g| mc.iter().any(|c| c.idx_a == g.idx_a && c.idx_b == g.idx_b))
-        .count();
-    println!(
-        "agreement: coarse on the CPU's descriptors: {} CPU, {} GPU, {same} in both",
-        mc.len(),
-        mg.len()
-    );
+    agreement(&ctx, &gpu_net, &cpu_net, (ia, ib), &opts);
 }
