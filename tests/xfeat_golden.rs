@@ -20,8 +20,8 @@ mod support;
 
 use std::path::Path;
 
-use tiepoint::matcher::network::{StateDict, XFeat, DESC_DIM};
-use tiepoint::matcher::preprocess::GrayImage32;
+use tiepoint::matcher::network::{NetworkError, StateDict, WeightsError, XFeat, DESC_DIM};
+use tiepoint::matcher::preprocess::{GrayImage32, PreprocessError};
 
 const FIXTURES: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/xfeat");
 const REL_TOL: f32 = 1e-4;
@@ -131,7 +131,10 @@ fn state_dict_reader_sees_every_parameter() {
     let e = sd
         .get("block1.0.layer.0.weight", &[4, 1, 1, 1])
         .unwrap_err();
-    assert!(e.to_string().contains("block1.0.layer.0.weight"));
+    assert!(
+        matches!(&e, WeightsError::Shape { name, .. } if name == "block1.0.layer.0.weight"),
+        "{e:?}"
+    );
     assert!(e.to_string().contains(&path.display().to_string()));
 }
 
@@ -165,7 +168,13 @@ fn prepared_images_keep_their_scale_back_to_original_pixels() {
     assert!(f.desc.iter().all(|v| v.is_finite()));
     // An input that is not a multiple of 32 is refused, not padded silently.
     let odd = GrayImage32::new(100, 64, vec![0.0; 6400]).unwrap();
-    assert!(net.dense_features(&odd).is_err());
+    assert!(matches!(
+        net.dense_features(&odd),
+        Err(NetworkError::InputSize {
+            width: 100,
+            height: 64
+        })
+    ));
 }
 
 #[test]
@@ -175,7 +184,10 @@ fn an_unreadable_image_is_named_in_the_error() {
     let bad = dir.path().join("broken.jpg");
     std::fs::write(&bad, b"\xff\xd8 not really a jpeg").unwrap();
     let e = load_and_prepare(&bad, 1440).unwrap_err();
-    assert!(e.to_string().contains("broken.jpg"), "{e}");
+    assert!(
+        matches!(&e, PreprocessError::Read { path, .. } if path == &bad),
+        "{e:?}"
+    );
 }
 
 /// `tiny_state.pt` (written by the golden script with `torch.save`): values
