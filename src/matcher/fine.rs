@@ -8,15 +8,11 @@
 //! `training/losses.py::coordinate_classification_loss` are `x + 8y` with
 //! `(x, y) = floor(position − cell origin)`).
 //!
-//! # The convention, measured
-//! Which point of B's cell is "B's grid point" was measured, not assumed
-//! (`tests/fine_real_data.rs`: a Herz-Jesus photo at 1024 px warped by two known
-//! similarities, XFeat run in Rust on both, ~6,000–7,000 correct coarse matches per warp
-//! and direction). With B's point taken at its cell *corner* `8·col` and A's bin `x` at
-//! `8·col + x + 0.5`, the residual (true − decoded) had medians of −2.7 to −3.9 px per axis,
-//! varying with the warp; with B's point at its cell *centre* `8·col + 3.5` it was
-//! −0.03 to +0.07 px (x) and +0.17 to +0.26 px (y) in all four warp × direction cases.
-//! So ([`WindowOrigin::CentreHeld`], the default):
+//! # The convention (decided by measurement)
+//! Which point of B's cell is "B's grid point" was measured under known warps, not
+//! assumed: B's cell centre fits them to a quarter of a pixel, its corner is 3–4 px off
+//! (see docs/decisions/142-fine-window-origin.md). So ([`WindowOrigin::CentreHeld`], the
+//! default):
 //! - the held point is its cell's centre, `(8·col + 3.5, 8·row + 3.5)`;
 //! - the moved point is `(8·col + x + 0.5, 8·row + y + 0.5)` for window cell `(x, y)`
 //!   (bin `x` covers `[x, x+1)` pixels from the cell's first pixel; its middle is used).
@@ -24,21 +20,14 @@
 //! The wheel's inference (`xfeat.py::subpix_softmax2d` and `refine_matches`) holds the
 //! point at the corner `8·col` and puts bin `x` at `8·col + x − 4`
 //! ([`WindowOrigin::WheelCentred`], kept for comparison): relative to ours the moved point
-//! is 1 px short per axis. Median error length under the same warps (network pixels):
-//! 0.75–0.95 px with ours, 1.5–2.1 px with the wheel's. On real Herz-Jesus-P8 pairs at
-//! 1024 px (`tests/coarse_real_data.rs`, ground-truth cameras) the median epipolar
-//! distance of the fine matches was 1.9–2.1 px (original 3072-px pixels) with ours and
-//! 3.9–4.7 px with the wheel's.
+//! is 1 px short per axis.
 //!
 //! # Decoding
 //! `p = softmax(scale · logits)` with scale 3 (the wheel's); `P_f = max_k p_k`; a match is
 //! kept when `P_f > threshold` (XFeat 0.25, the paper's θf = 0.1). The window cell is the
-//! soft-argmax `Σ p_k (x_k, y_k)` (the wheel's), the argmax (lowest index on ties), or the
-//! soft-argmax over the 3×3 cells around the argmax. Under the known warps the three
-//! gave the same median residuals to 0.03 px; the argmax's median error was 0.05–0.07 px
-//! larger. On Herz-Jesus-P8 (4 pairs, 1024 px) the paper's θf = 0.1 kept 24–38 % more
-//! fine matches than XFeat's 0.25, at a median epipolar distance 0.15–0.3 px larger
-//! (original pixels).
+//! soft-argmax `Σ p_k (x_k, y_k)` (the wheel's, the default: the three gave the same
+//! residuals), the argmax (lowest index on ties), or the soft-argmax over the 3×3 cells
+//! around the argmax; see docs/decisions/143-fine-decoding-and-threshold.md.
 //!
 //! # Bidirectional, two anchors
 //! `MLP(f_A, f_B)` gives a correspondence anchored on B: B's point is held on its grid
@@ -57,10 +46,9 @@
 //! `preprocess::Prepared::net_to_colmap` does. The wheel writes `u·ratio`, which differs by
 //! `0.5·(ratio − 1)` px. Points are clipped to `[0, original_width] × [0, original_height]`.
 use super::coarse::CoarseMatch;
+use super::network::{CELL, FINE_WINDOW as WINDOW};
 use thiserror::Error;
 
-/// Side of the offset window, in network pixels (one 1/8 cell).
-pub const WINDOW: usize = 8;
 /// Logits per fine-head output.
 pub const FINE_LOGITS: usize = WINDOW * WINDOW;
 
@@ -80,7 +68,7 @@ pub enum OffsetDecoding {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum WindowOrigin {
     /// Held point at the cell centre `+3.5`; cell `(x, y)` at `(x + 0.5, y + 0.5)`.
-    /// Measured under known warps (residual medians ≤ 0.26 px).
+    /// Fits known warps (see docs/decisions/142-fine-window-origin.md).
     CentreHeld,
     /// Held point at the corner `+0`; cell `(x, y)` at `(x − 4, y − 4)` (the wheel's
     /// inference).
@@ -106,7 +94,8 @@ pub struct FineOptions {
     pub threshold: f32,
     /// Default [`OffsetDecoding::SoftArgmax`] (the wheel's).
     pub decoding: OffsetDecoding,
-    /// Default [`WindowOrigin::CentreHeld`] (measured).
+    /// Default [`WindowOrigin::CentreHeld`] (measured, see
+    /// docs/decisions/142-fine-window-origin.md).
     pub origin: WindowOrigin,
 }
 
@@ -159,12 +148,12 @@ pub struct GridGeometry {
 impl GridGeometry {
     /// Cells per grid row.
     pub fn cells_wide(&self) -> u32 {
-        self.network_width / WINDOW as u32
+        self.network_width / CELL as u32
     }
 
     /// Cells per grid column.
     pub fn cells_high(&self) -> u32 {
-        self.network_height / WINDOW as u32
+        self.network_height / CELL as u32
     }
 
     /// `original / network` per axis.
@@ -177,7 +166,7 @@ impl GridGeometry {
 
     /// Checks that both sizes are positive and the network size is a multiple of 8.
     pub fn check(&self, image: Image) -> Result<(), FineError> {
-        let w = WINDOW as u32;
+        let w = CELL as u32;
         if self.network_width == 0
             || self.network_height == 0
             || self.network_width % w != 0
@@ -201,10 +190,7 @@ impl GridGeometry {
             return Err(FineError::CellOutOfGrid { image, cell, cells });
         }
         let (row, col) = (cell / wide, cell % wide);
-        Ok((
-            f64::from(col) * WINDOW as f64,
-            f64::from(row) * WINDOW as f64,
-        ))
+        Ok((f64::from(col) * CELL as f64, f64::from(row) * CELL as f64))
     }
 
     /// A network-pixel point to original-image COLMAP pixels (first centre at 0.5),
