@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# SPEC's SIFT baseline on the Strecha scenes, measured with tiepoint's evaluators:
-# for each scene, colmap_scripts/sift_baseline.sh (per-step wall times, model_stats),
-# then `tiepoint eval model` and `tiepoint eval pairs` against gt_dense_cameras.
+# The COLMAP SIFT baseline of docs/conventions.md on the Strecha scenes, measured
+# with tiepoint's evaluators: for each scene, colmap_scripts/sift_baseline.sh
+# (per-step wall times, model_stats), then `tiepoint eval model` and
+# `tiepoint eval pairs` against gt_dense_cameras.
 # Scenes run one after the other (never two COLMAP runs at once).
 #
 # Usage: colmap_scripts/bench_baseline.sh WORKSPACE [SCENE...]
@@ -11,7 +12,7 @@
 #   TIEPOINT_DATA  data folder (default: ../shared/data beside the project)
 #   TIEPOINT_BIN   tiepoint binary (default: target/release/tiepoint)
 #
-# SPEC's table for comparison (COLMAP 3.8 SIFT, CPU):
+# The baseline table of docs/conventions.md for comparison (COLMAP 3.8 SIFT, CPU):
 #   fountain-P11   11/11, 14,810 points, 6.3 mm, AUC 0.909/0.950/0.975, 2,216 inliers/pair
 #   Herz-Jesus-P8   8/8,   7,553 points, 7.9 mm, AUC 0.946/0.973/0.986, 1,671 inliers/pair
 set -euo pipefail

@@ -4,8 +4,8 @@
 #   tiepoint match --single_camera --tracks none --max_image_size S   (S = 1024, 1440)
 #   tiepoint eval pairs --gt_path SCENE/gt_dense_cameras
 # Prints the wall time of each match run and the eval summary (AUC@5/10/20 and the
-# mean verified matches per pair; SPEC's SIFT row for Herz-Jesus-P8: 0.946 / 0.973 /
-# 0.986 and 1,671).
+# mean verified matches per pair; the SIFT row of docs/conventions.md for
+# Herz-Jesus-P8: 0.946 / 0.973 / 0.986 and 1,671).
 #
 # Usage: colmap_scripts/match_bench.sh WORKSPACE [SCENE] [SIZES...]
 #   WORKSPACE  output folder, created; refuses to run if WORKSPACE/<size>.db exists

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# COLMAP 3.8 SIFT baseline, exactly SPEC's protocol ("The baseline to beat"):
+# COLMAP 3.8 SIFT baseline, exactly the protocol of docs/conventions.md
+# ("The COLMAP SIFT baseline"):
 #   colmap feature_extractor --ImageReader.single_camera 1 --SiftExtraction.use_gpu 0
 #   colmap exhaustive_matcher --SiftMatching.use_gpu 0
 #   colmap mapper

@@ -8,7 +8,7 @@
 #                                   for the first row; the others read the store),
 #                                   then colmap mapper (colmap_scripts/pipeline.sh
 #                                   with SKIP_REFINE=1: its mapper options)
-#   sift                            colmap_scripts/sift_baseline.sh (SPEC's protocol)
+#   sift                            colmap_scripts/sift_baseline.sh (docs/conventions.md)
 # each model (sparse/0) evaluated with `tiepoint eval model` against gt_dense_cameras,
 # before any refinement. Prints one Markdown table with the columns
 #   inliers, fine matches, mean epipolar error (px, to each pair's estimated F),

@@ -1,8 +1,9 @@
-//! SPEC's SIFT baseline reproduced on real data, opt-in: `TIEPOINT_REAL_DATA=1 cargo
-//! test --release --test eval_real_data` (about 80 s of COLMAP on 2 cores). It runs
-//! `colmap_scripts/sift_baseline.sh` on `../shared/data/strecha/Herz-Jesus-P8` and the
-//! evaluators on the result, and compares with SPEC's baseline table (SIFT is not
-//! bit-deterministic, hence the tolerances). Without the opt-in the test prints a
+//! The COLMAP SIFT baseline of docs/conventions.md reproduced on real data, opt-in:
+//! `TIEPOINT_REAL_DATA=1 cargo test --release --test eval_real_data` (about 80 s of
+//! COLMAP on 2 cores). It runs `colmap_scripts/sift_baseline.sh` on
+//! `../shared/data/strecha/Herz-Jesus-P8` and the evaluators on the result, and
+//! compares with the baseline table there (SIFT is not bit-deterministic, hence the
+//! tolerances). Without the opt-in the test prints a
 //! notice and returns; with it, missing data or a missing `colmap` fail under `CI=true`.
 use std::path::Path;
 use std::process::Command;
@@ -32,7 +33,7 @@ fn within(value: f64, reference: f64, relative: f64) -> bool {
 }
 
 #[test]
-fn sift_baseline_on_herz_jesus_matches_spec_table() {
+fn sift_baseline_on_herz_jesus_matches_baseline_table() {
     if std::env::var("TIEPOINT_REAL_DATA").as_deref() != Ok("1") {
         eprintln!("notice: set TIEPOINT_REAL_DATA=1 to run the real-data baseline");
         return;
@@ -87,7 +88,7 @@ fn sift_baseline_on_herz_jesus_matches_spec_table() {
         "--format",
         "json",
     ]);
-    // SPEC: 8/8, 7,553 points, track length 4.15, 0.45 px, 7.9 mm.
+    // docs/conventions.md: 8/8, 7,553 points, track length 4.15, 0.45 px, 7.9 mm.
     let stats = &model["statistics"];
     assert_eq!(stats["num_registered_images"], 8, "{model}");
     assert!(
@@ -120,7 +121,7 @@ fn sift_baseline_on_herz_jesus_matches_spec_table() {
         "--format",
         "json",
     ]);
-    // SPEC: AUC 0.946 / 0.973 / 0.986, 1,671 verified matches per pair.
+    // docs/conventions.md: AUC 0.946 / 0.973 / 0.986, 1,671 verified matches per pair.
     let s = &pairs["summary"];
     assert_eq!(s["num_pairs"], 28);
     assert!((s["auc_5"].as_f64().unwrap() - 0.946).abs() < 0.03, "{s}");

@@ -1,6 +1,6 @@
 //! A sparse model against ground-truth cameras.
 //!
-//! Decided (SPEC, Metrics):
+//! Decided (docs/conventions.md, "Metrics"):
 //! - Images are matched to the ground truth by name; a model image without GT is
 //!   listed and left out of the accuracy figures.
 //! - The model's camera centres are aligned to the GT centres by the least-squares

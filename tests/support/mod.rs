@@ -2,7 +2,7 @@
 //! locating `colmap`, `sqlite3` and the XFeat weights, running `colmap` headless and
 //! tiepoint's binary, and reading numbers out of `colmap model_analyzer`.
 //!
-//! The CI rule (SPEC "Tests and data"): a test that needs `colmap`, the weights or
+//! The CI rule (docs/conventions.md, "Tests and data"): a test that needs `colmap`, the weights or
 //! another tool that is missing FAILS when the environment variable `CI` is `true`;
 //! otherwise it prints a notice and checks nothing more. `colmap` is Debian's COLMAP
 //! 3.8 and `sqlite3` Debian's CLI (`apt-get install -y colmap sqlite3`); the weights
