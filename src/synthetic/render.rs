@@ -19,47 +19,17 @@
 //!   (consecutive views about 8 m apart, overlapping), looking towards the centre
 //!   with jittered heading and a slight upward pitch; the far side of the block is
 //!   seen from the air only. Near the outer corners of the buildings the walk passes
-//!   within a few metres of a wall (at least 4.6 m over seeds 0–5), as on a pavement.
+//!   within a few metres of a wall, as on a pavement.
 //!   The walk follows the photogrammetric rule that every surface point should be in
 //!   three images: a view of which less than `min_supported_share` (10 %) of the
-//!   facade it sees is seen well by two more views ([`RenderScene::supported_share`]:
-//!   in frame, unoccluded, within 60° of the facade normal, at a ground sampling
-//!   distance within 2x) is drawn again, as a photographer at a corner steps back or
-//!   turns. The check uses the geometry only, no image and no matcher. Each redraw
-//!   has a generator of its own, so nothing else in the scene changes. Over seeds
-//!   0–5 it redraws one view, seed 0's g02 (its share was 2 %, now 15 %; every other
-//!   view of seeds 0–5 has 13 % or more). The old g02 looked at a shop-front wall
-//!   9.2 m away that only g01 saw well, so the scale of its one right pair (g01–g02,
-//!   2,487 verified matches) could not be fixed from the images, and neither method
-//!   registered it.
-//!   With the defaults the ground sampling distance (distance over focal length) on
-//!   the facades near the image centres has a median of about 2 cm for ground images
-//!   (0.8–8 cm) and 7–8 cm for aerial ones: 3.1–4.1x apart (seeds 0–5,
-//!   `tests/render_scene.rs`). The paper's four aerial-ground datasets are closer
-//!   (its Table 1, aerial / ground GSD: 1.10 / 0.53, 0.56 / 0.28, 1.69 / 1.06 and
-//!   1.93 / 1.33 cm, so 1.45–2.1x). Lenses nearer those datasets were tried on seed 0
-//!   with `tiepoint demo` and not kept, because the demo then registered fewer images
-//!   (21 of 24 rather than 23; g00–g02, at the start of the walk, were left out):
-//!   - aerial focal 1100 px (a 40° field of view), ground focal 550 px (72°, the
-//!     16 mm lens on APS-C of two of the datasets): GSD 1.55–2.71x apart over seeds
-//!     0–5 (2.63 on seed 0). tiepoint: 21 images, refined median position error
-//!     0.051 m. COLMAP SIFT: 22 images, median 1.32 m, max 21.6 m (partly wrong).
-//!     The narrower aerial view also gave more wrong aerial-aerial pairs (pairs of 100
-//!     or more verified matches whose GT epipolar error is 2 px or more: 50, against
-//!     38 with the defaults).
-//!   - ground focal 550 px only: 2.01–3.62x (3.62 on seed 0). tiepoint: 21 images,
-//!     median 0.038 m. SIFT: 18 images, median 0.079 m.
-//!
-//!   A denser walk was tried the same way: the 14 ground views along 150° of the ring
-//!   instead of 210° (about 5.8 m apart instead of 8 m). tiepoint registered all 24
-//!   images, but with poses partly wrong (median position error 2.4 m, max 44 m);
-//!   SIFT registered 14, median 1.8 m. Not kept either.
-//!
-//!   So the scene's GSD gap is wider than the paper's. Closing it helps SIFT (18 and
-//!   22 images against 15 with the defaults) but not tiepoint. Its missing images
-//!   came from wrong pairs (repeated facade structure) and from walls that only two
-//!   street-level views see (the old g02 of seed 0, above). These lens and walk
-//!   experiments ran before the capture check and the two-pass mapping of the demo.
+//!   facade it sees is seen well by two more views ([`RenderScene::supported_share`])
+//!   is drawn again, as a photographer at a corner steps back or turns. The check uses
+//!   the geometry only, no image and no matcher. Each redraw has a generator of its
+//!   own, so nothing else in the scene changes.
+//!   The ground sampling distance on the facades is about 2 cm for ground images and
+//!   7–8 cm for aerial ones, 3.1–4.1x apart: wider than the paper's datasets, kept
+//!   because the lenses that close the gap made the demo register fewer images (see
+//!   docs/decisions/001-rendered-scene-capture-and-lenses.md).
 //! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
 //!   light; the sky is a gradient. 8-bit output with gamma 2.2; images are PNG.
 //! - Everything depends only on the seed and the options; pixels are independent,
