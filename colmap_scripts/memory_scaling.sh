@@ -6,10 +6,8 @@
 # 100 images (4,950 pairs; minutes on 2 cores). The default test command runs it over
 # 12 and 24 only.
 #
-# Measured (2 shared cores, CPU build): 12 images / 66 pairs 26.0 MiB, 24 / 276 28.9 MiB,
-# 48 / 1,128 46.0 MiB, 100 / 4,950 110.8 MiB (307 s). Beyond ~24 images the growth is
-# about 17 KiB per pair: features are on disk (at most 64 maps in memory), but every
-# pair's sub-pixel matches are held until track connection, which needs them all.
+# Peak memory grows with the pairs (their sub-pixel matches wait for track
+# connection), not with all features: see docs/decisions/003-match-memory-scaling.md.
 #
 # Usage: bash colmap_scripts/memory_scaling.sh [COUNTS]    (default 12,24,48,100)
 set -euo pipefail
