@@ -14,9 +14,9 @@
 //!   sigma. The bound used is 0.05 m per px of sigma (mean over images, after
 //!   similarity alignment), which a wrong Jacobian or a stalled solver exceeds by
 //!   far (the perturbed start is 0.2 m off).
-mod ba_support;
+mod support;
 
-use ba_support::{add_outliers, aligned_centre_errors, num_observations, perturb, scene};
+use support::ba::{add_outliers, aligned_centre_errors, num_observations, perturb, scene};
 use tiepoint::refine::ba::{
     bundle_adjust, solve, BaOptions, BaProblem, Gauge, LossFunction, PoseFreedom,
 };
@@ -258,7 +258,7 @@ fn sparse_and_dense_reduced_systems_give_the_same_solution() {
         tiepoint::refine::ba::LinearSolver::SparseCholesky
     );
     assert!((dense_summary.final_rms_px - sparse_summary.final_rms_px).abs() < 1e-9);
-    let (mean, max) = ba_support::centre_distances(&dense, &sparse);
+    let (mean, max) = support::ba::centre_distances(&dense, &sparse);
     assert!(max < 1e-6, "dense and sparse differ: mean {mean} max {max}");
 }
 

@@ -22,6 +22,8 @@
 //! 5. `pair_swap_and_inversion_follow_geometry`: pair ids, and geometry written as
 //!    (7, 3) and stored as (3, 7), checked against epipolar/homography relations
 //!    derived here with nalgebra from constructed cameras and points.
+mod support;
+
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -30,6 +32,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rusqlite::types::Value;
 use rusqlite::Connection;
+use support::{colmap as colmap_on_path, opencv_images, run_colmap, sqlite3, OPENCV_DATA};
 use tiepoint::colmap::database::{
     image_ids_to_pair_id, pair_id_to_image_ids, CameraRecord, Database, DatabaseError, Descriptors,
     ImagePriors, ImageRecord, Keypoints, OpenOptions, RelativePose, SchemaGeneration,
@@ -39,49 +42,9 @@ use tiepoint::colmap::CameraModel;
 
 // ------------------------------------------------------------------ helpers
 
-fn under_ci() -> bool {
-    std::env::var("CI").map(|v| v == "true").unwrap_or(false)
-}
-
-/// Whether `tool` runs; under CI a missing tool fails the test.
-fn require_tool(tool: &str, probe_arg: &str) -> bool {
-    let ok = Command::new(tool)
-        .arg(probe_arg)
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok();
-    if !ok {
-        assert!(
-            !under_ci(),
-            "{tool} is required (CI=true); apt-get install -y {tool}"
-        );
-        eprintln!("notice: {tool} not found, test skipped (install it to run this test)");
-    }
-    ok
-}
-
-fn have_colmap() -> bool {
-    require_tool("colmap", "help")
-}
-
-fn have_sqlite3() -> bool {
-    require_tool("sqlite3", "-version")
-}
-
+/// Runs the `colmap` on PATH headless; panics with its log when it fails.
 fn colmap(args: &[&str]) {
-    let out = Command::new("colmap")
-        .args(args)
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .output()
-        .expect("colmap runs");
-    assert!(
-        out.status.success(),
-        "colmap {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    run_colmap(Path::new("colmap"), args);
 }
 
 /// Rows printed by the sqlite3 CLI, one `Vec` of fields per line (`|`-separated).
@@ -181,7 +144,7 @@ fn image(image_id: u32, name: &str, camera_id: u32) -> ImageRecord {
 
 #[test]
 fn schema_matches_colmap_database_creator() {
-    if !have_colmap() {
+    if colmap_on_path().is_none() {
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");
@@ -246,22 +209,11 @@ fn schema_matches_colmap_database_creator() {
 
 // ------------------------------------------------------------------ test 2
 
-const OPENCV_DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
 /// Two stereo pairs of the same chessboard rig, 640×480: related, and fast.
 const IMAGES: [&str; 4] = ["left01.jpg", "right01.jpg", "left12.jpg", "right12.jpg"];
 
 fn have_images() -> bool {
-    let ok = IMAGES
-        .iter()
-        .all(|n| Path::new(OPENCV_DATA).join(n).is_file());
-    if !ok {
-        assert!(
-            !under_ci(),
-            "opencv-doc images are required (CI=true): apt-get install -y opencv-doc"
-        );
-        eprintln!("notice: {OPENCV_DATA} missing (apt-get install -y opencv-doc), test skipped");
-    }
-    ok
+    opencv_images(&IMAGES).is_some()
 }
 
 fn colmap_sift_database(dir: &Path) -> PathBuf {
@@ -295,7 +247,7 @@ fn colmap_sift_database(dir: &Path) -> PathBuf {
 
 #[test]
 fn reads_a_colmap_feature_and_matching_database() {
-    if !(have_colmap() && have_sqlite3() && have_images()) {
+    if !(colmap_on_path().is_some() && sqlite3().is_some() && have_images()) {
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");
@@ -750,7 +702,7 @@ fn demo_db(path: &Path) {
 
 #[test]
 fn locked_database_gives_a_clear_error() {
-    if !have_sqlite3() {
+    if sqlite3().is_none() {
         return;
     }
     let dir = tempfile::tempdir().expect("tempdir");

@@ -25,13 +25,12 @@
 //!
 //! Needs the XFeat weights; missing, the tests fail under `CI=true`, else print a
 //! notice and return.
-mod reliability_support;
 mod support;
 
 use std::path::Path;
 use std::process::{Command, Output};
 
-use reliability_support::scene_crops;
+use support::reliability::scene_crops;
 
 fn images(dir: &Path, count: usize) -> std::path::PathBuf {
     let images = dir.join("images");

@@ -7,12 +7,11 @@
 //! `$TIEPOINT_CACHE/xfeat.pt`); when they are missing the test fails under `CI=true`
 //! and otherwise prints a notice and returns.
 mod support;
-mod texture_support;
 
 use std::path::Path;
 use std::process::Command;
 
-use texture_support::value_noise;
+use support::texture::value_noise;
 use tiepoint::colmap::database::Database;
 use tiepoint::matcher::weights_path::resolve_weights;
 

@@ -10,12 +10,11 @@
 //! when they are missing the test fails under `CI=true` and otherwise prints a
 //! notice and returns.
 mod support;
-mod texture_support;
 
 use std::path::Path;
 use std::process::Command;
 
-use texture_support::value_noise;
+use support::texture::value_noise;
 use tiepoint::colmap::database::Database;
 
 const WIDTH: u32 = 480;

@@ -3,12 +3,12 @@
 //! Where `colmap` is installed, an unknown camera model id and missing files are shown
 //! to make COLMAP 3.8 fail too, so those cases are genuinely broken rather than merely
 //! unusual (COLMAP silently accepts a truncated `images.bin`; tiepoint is stricter).
-mod model_support;
 mod support;
 
 use std::path::{Path, PathBuf};
 
-use model_support::{path_str, synthetic_model, tiepoint};
+use support::model::synthetic_model;
+use support::{path_str, tiepoint};
 use tiepoint::colmap::camera_models::ALL_MODELS;
 use tiepoint::colmap::model::{read_model, write_model, ModelError, ModelFormat};
 
@@ -59,7 +59,7 @@ fn assert_cli_fails(input: &Path, file: &str) {
 
 /// COLMAP itself must refuse (or crash on) the same input.
 fn assert_colmap_rejects(input: &Path) {
-    let Some(colmap) = model_support::colmap() else {
+    let Some(colmap) = support::colmap() else {
         return;
     };
     let out = tempfile::tempdir().unwrap();

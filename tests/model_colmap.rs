@@ -1,7 +1,7 @@
 //! The model layer against the real COLMAP 3.8 binary (Debian:
 //! `apt-get update && apt-get install -y colmap`).
 //!
-//! Models come from a seeded hand-made scene (`model_support::synthetic_model`:
+//! Models come from a seeded hand-made scene (`support::model::synthetic_model`:
 //! exact projections plus 0.5 px noise) that COLMAP itself then processes:
 //! `colmap bundle_adjuster` re-estimates poses, points and intrinsics, and
 //! `colmap point_filtering` (with limits that filter nothing) makes COLMAP store its
@@ -12,12 +12,12 @@
 //! Tolerances: per-point reprojection errors 1e-6 relative; `model_analyzer` prints 6
 //! decimals, so its figures are compared to 5e-7 absolute (+1e-6 relative);
 //! undistorted points to 1e-6 px; doubles read or written through files bit-exact.
-mod model_support;
 mod support;
 
 use std::path::Path;
 
-use model_support::{colmap, path_str, run_colmap, synthetic_model, tiepoint};
+use support::model::synthetic_model;
+use support::{colmap, path_str, run_colmap, tiepoint};
 use tiepoint::colmap::camera_models::ALL_MODELS;
 use tiepoint::colmap::model::binary::{encode_cameras_bin, encode_images_bin, encode_points3d_bin};
 use tiepoint::colmap::model::{read_model, read_model_as, write_model, ModelFormat};

@@ -1,10 +1,10 @@
 //! Model I/O without COLMAP where possible: format detection, exact text round trip,
 //! deterministic bytes, `rigs`/`frames` files kept through a conversion, and the text
 //! header comments compared with what COLMAP 3.8 writes (when `colmap` is installed).
-mod model_support;
 mod support;
 
-use model_support::{path_str, run_colmap, synthetic_model, tiepoint};
+use support::model::synthetic_model;
+use support::{path_str, run_colmap, tiepoint};
 use tiepoint::colmap::camera_models::ALL_MODELS;
 use tiepoint::colmap::model::{detect_format, read_model, read_model_as, write_model, ModelFormat};
 
@@ -107,7 +107,7 @@ fn rigs_and_frames_files_are_kept() {
 
 #[test]
 fn text_header_comments_match_colmap() {
-    let Some(colmap) = model_support::colmap() else {
+    let Some(colmap) = support::colmap() else {
         return;
     };
     let root = tempfile::tempdir().unwrap();

@@ -1,10 +1,10 @@
 //! PLY export and import: tiepoint's writer (header checked line by line, read back by
 //! tiepoint's reader), and tiepoint's reader on the PLY that COLMAP 3.8 itself exports
 //! (`colmap model_converter --output_type PLY`) and on a hand-written ASCII file.
-mod model_support;
 mod support;
 
-use model_support::{colmap, path_str, run_colmap, synthetic_model, tiepoint};
+use support::model::synthetic_model;
+use support::{colmap, path_str, run_colmap, tiepoint};
 use tiepoint::colmap::camera_models::ALL_MODELS;
 use tiepoint::colmap::model::ply::read_ply;
 use tiepoint::colmap::model::{write_model, ModelFormat};

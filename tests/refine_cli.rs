@@ -1,12 +1,12 @@
 //! `tiepoint refine` end to end on synthetic scenes written as a COLMAP database plus a
 //! perturbed model with gross outliers, and its refusals of bad input (exit 2, no
 //! output folder).
-mod ba_support;
+mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use ba_support::{add_outliers, refine_command, refine_inputs};
+use support::ba::{add_outliers, refine_command, refine_inputs};
 use tiepoint::colmap::model::read_model;
 use tiepoint::refine::filter::observation_error;
 use tiepoint::synthetic::{Scene, SceneOptions};

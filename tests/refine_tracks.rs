@@ -1,11 +1,11 @@
 //! The steps between two bundle adjustments on synthetic scenes: filtering by
 //! reprojection error, re-triangulation, merging of split tracks, and whole rounds.
-mod ba_support;
+mod support;
 
 use std::collections::BTreeSet;
 
-use ba_support::{add_outliers, perturb, scene};
 use nalgebra::Vector3;
+use support::ba::{add_outliers, perturb, scene};
 use tiepoint::colmap::{Point3D, Reconstruction};
 use tiepoint::refine::filter::{
     filter_observations, merge_tracks, observation_error, retriangulate, triangulate_track,
@@ -163,7 +163,7 @@ fn two_rounds_keep_every_observation_within_the_last_threshold() {
     assert_eq!(last.num_points3d, rec.points3d.len());
     // Inliers with sigma per coordinate: mean 2D error about sigma * sqrt(pi / 2).
     assert!(last.mean_reprojection_error_px < 1.5 * sigma, "{last:?}");
-    let (mean, _) = ba_support::aligned_centre_errors(&rec, &s.reconstruction);
+    let (mean, _) = support::ba::aligned_centre_errors(&rec, &s.reconstruction);
     assert!(mean < 0.05 * sigma, "centre error {mean}");
 }
 

@@ -12,7 +12,6 @@
 //!
 //! Needs `colmap` and `sqlite3` (`apt-get install -y colmap sqlite3`); without them
 //! the checks through them fail under `CI=true`, else are skipped with a notice.
-mod reliability_support;
 mod support;
 
 use std::path::{Path, PathBuf};
@@ -20,7 +19,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Barrier};
 use std::time::{Duration, Instant};
 
-use reliability_support::{assert_colmap_reads, assert_integrity_ok};
+use support::reliability::{assert_colmap_reads, assert_integrity_ok};
 use tiepoint::colmap::database::{
     CameraRecord, Database, DatabaseError, ImageRecord, Keypoints, OpenOptions, TwoViewConfig,
     TwoViewGeometry,

@@ -14,7 +14,6 @@
 //! Case counts: `TIEPOINT_FUZZ_CASES` (default 2000 per property; there are 10
 //! properties plus exhaustive count overwrites). The whole binary runs in well under
 //! a minute in release.
-mod model_support;
 mod support;
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -29,7 +28,7 @@ use proptest::test_runner::{Config, TestRunner};
 use rusqlite::types::Value;
 use rusqlite::Connection;
 
-use model_support::synthetic_model;
+use support::model::synthetic_model;
 use tiepoint::colmap::camera_models::ALL_MODELS;
 use tiepoint::colmap::database::{Database, DatabaseError};
 use tiepoint::colmap::model::{binary, text, ModelError};

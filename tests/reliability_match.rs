@@ -24,7 +24,6 @@
 //! Needs the XFeat weights (`$TIEPOINT_WEIGHTS` or `$TIEPOINT_CACHE/xfeat.pt`), `colmap`,
 //! `sqlite3` and (CMYK case) Pillow for `/usr/bin/python3`; without them the tests fail
 //! under `CI=true`, else print a notice and return.
-mod reliability_support;
 mod support;
 
 use std::path::Path;
@@ -32,7 +31,7 @@ use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
 use image::{GrayImage, ImageBuffer, Luma, RgbImage};
-use reliability_support::{
+use support::reliability::{
     assert_colmap_reads, assert_integrity_ok, assert_same_tables, dump_tables, jpeg_bytes,
     scene_crops, texture, vm_hwm_kib, H, W,
 };

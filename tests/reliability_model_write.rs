@@ -4,14 +4,14 @@
 //! several moments while writing a large text model. The destination must always be
 //! either absent / the previous model, or the complete new model — never a partial
 //! one — and a rerun must succeed despite any hidden temporary sibling left behind.
-mod model_support;
 mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use model_support::{path_str, synthetic_model};
+use support::model::synthetic_model;
+use support::path_str;
 use tiepoint::colmap::camera_models::ALL_MODELS;
 use tiepoint::colmap::model::{read_model, write_model, ModelFormat};
 use tiepoint::colmap::Reconstruction;

@@ -13,13 +13,13 @@
 //!   same images and cameras, every camera centre within 1e-6 of the scene's size,
 //!   3D point counts within 1 % (the bundle adjustment sums in parallel, so runs
 //!   may differ in the last bits, and a filtering threshold may then flip).
-mod ba_support;
+mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use ba_support::{add_outliers, refine_command, refine_inputs};
+use support::ba::{add_outliers, refine_command, refine_inputs};
 use tiepoint::colmap::model::read_model;
 use tiepoint::colmap::Reconstruction;
 use tiepoint::geometry::Rigid3;

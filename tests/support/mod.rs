@@ -1,15 +1,28 @@
 //! Helpers every test binary may share: the CI rule for missing tools and data,
 //! locating `colmap`, `sqlite3` and the XFeat weights, running `colmap` headless and
-//! tiepoint's binary, and reading numbers out of `colmap model_analyzer`.
+//! tiepoint's binary, and reading numbers out of `colmap model_analyzer`; and, in
+//! submodules, what groups of tests share:
+//! - [`ba`]: seeded synthetic scenes, perturbations and camera-centre errors for the
+//!   bundle-adjustment and refinement tests;
+//! - [`model`]: a seeded hand-made sparse model for the `model_*` tests;
+//! - [`reliability`]: database integrity checks, table dumps, peak memory and
+//!   seeded overlapping test images for the `reliability_*` and `gpu_*` tests;
+//! - [`texture`]: a smooth value-noise texture with an analytic correspondence for
+//!   the matcher tests.
 //!
-//! The CI rule (docs/conventions.md, "Tests and data"): a test that needs `colmap`, the weights or
-//! another tool that is missing FAILS when the environment variable `CI` is `true`;
-//! otherwise it prints a notice and checks nothing more. `colmap` is Debian's COLMAP
-//! 3.8 and `sqlite3` Debian's CLI (`apt-get install -y colmap sqlite3`); the weights
-//! come from `colmap_scripts/setup.sh`.
+//! The CI rule (docs/conventions.md, "Tests and data"): a test that needs `colmap`,
+//! the weights or another tool that is missing FAILS when the environment variable
+//! `CI` is `true`; otherwise it prints a notice and checks nothing more. `colmap` is
+//! Debian's COLMAP 3.8 and `sqlite3` Debian's CLI (`apt-get install -y colmap
+//! sqlite3`); the weights come from `colmap_scripts/setup.sh`.
 //!
 //! Each test binary that uses it declares `mod support;`.
 #![allow(dead_code)]
+
+pub mod ba;
+pub mod model;
+pub mod reliability;
+pub mod texture;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -47,6 +60,43 @@ pub fn find_program(name: &str) -> Option<PathBuf> {
 /// The `colmap` binary, or `None` when it is missing outside CI.
 pub fn colmap() -> Option<PathBuf> {
     find_program("colmap")
+}
+
+/// The `sqlite3` CLI, or `None` when it is missing outside CI.
+pub fn sqlite3() -> Option<PathBuf> {
+    find_program("sqlite3")
+}
+
+/// Where Debian's `opencv-doc` puts OpenCV's sample images (graf, the chessboard
+/// stereo pairs).
+pub const OPENCV_DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
+
+/// The folder [`OPENCV_DATA`] when it holds every file of `names`, or `None` (after
+/// [`missing`]'s notice).
+pub fn opencv_images(names: &[&str]) -> Option<&'static Path> {
+    let dir = Path::new(OPENCV_DATA);
+    match names.iter().find(|n| !dir.join(n).is_file()) {
+        None => Some(dir),
+        Some(n) => {
+            missing(
+                &format!("{OPENCV_DATA}/{n}"),
+                "apt-get install -y opencv-doc",
+            );
+            None
+        }
+    }
+}
+
+/// tiepoint's cache folder: `$TIEPOINT_CACHE`, else `~/.cache/tiepoint` (the
+/// temporary folder standing in for a missing `HOME`).
+pub fn cache_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("TIEPOINT_CACHE") {
+        return PathBuf::from(dir);
+    }
+    let home = std::env::var_os("HOME")
+        .map(PathBuf::from)
+        .unwrap_or_else(std::env::temp_dir);
+    home.join(".cache").join("tiepoint")
 }
 
 /// The XFeat weights as the binary finds them, or `None` when missing outside CI.

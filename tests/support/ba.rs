@@ -1,6 +1,5 @@
 //! Shared helpers of the bundle-adjustment and refinement tests: seeded synthetic
 //! scenes, perturbations, and camera-centre errors after similarity alignment.
-#![allow(dead_code)]
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

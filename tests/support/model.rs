@@ -1,12 +1,5 @@
-//! Shared helpers of the `model_*` tests: a seeded hand-made sparse model; locating
-//! and running `colmap` and tiepoint's binary come from `tests/support` (re-exported
-//! here; a test binary using this module declares `mod support;` too), with its CI
-//! rule: a missing `colmap` fails under `CI=true`, else a notice and return.
-#![allow(dead_code)]
-
-#[allow(unused_imports)]
-pub use crate::support::{colmap, path_str, run_colmap, tiepoint};
-
+//! Shared helpers of the `model_*` tests: a seeded hand-made sparse model. Locating
+//! and running `colmap` and tiepoint's binary are the parent module's.
 use tiepoint::colmap::{
     Camera, CameraModel, Image, Point2D, Point3D, Reconstruction, TrackElement,
 };

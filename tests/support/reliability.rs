@@ -2,11 +2,9 @@
 //! (SQLite's own and COLMAP's reader), a row-by-row dump of a COLMAP database for
 //! comparing two runs, peak memory of a child, and seeded overlapping test images.
 //!
-//! Locating `colmap` / `sqlite3` and the CI rule come from `tests/support` (a test
-//! binary using this module declares `mod support;` too): when one is missing the
-//! tests that need it fail under `CI=true` and otherwise print a notice and skip that
-//! check.
-#![allow(dead_code)]
+//! Locating `colmap` / `sqlite3` and the CI rule are the parent module's: when one is
+//! missing the tests that need it fail under `CI=true` and otherwise print a notice
+//! and skip that check.
 
 use std::path::Path;
 use std::process::Command;
@@ -20,7 +18,7 @@ use tiepoint::util::rng::Rng;
 pub const W: u32 = 256;
 pub const H: u32 = 192;
 
-pub use crate::support::find_program;
+use super::{colmap, find_program, run_colmap};
 
 /// `PRAGMA integrity_check` through the `sqlite3` CLI (an SQLite that is not the one
 /// tiepoint links) and through rusqlite; both must say `ok`.
@@ -52,24 +50,14 @@ pub fn assert_integrity_ok(db: &Path) {
 /// matches, two-view geometries) when it merges it with an empty database; the
 /// inputs are not modified. Fails when COLMAP cannot load it.
 pub fn assert_colmap_reads(db: &Path) {
-    let Some(colmap) = find_program("colmap") else {
+    let Some(colmap) = colmap() else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
     let empty = dir.path().join("empty.db");
     let merged = dir.path().join("merged.db");
     let run = |args: &[&str]| {
-        let out = Command::new(&colmap)
-            .args(args)
-            .env("QT_QPA_PLATFORM", "offscreen")
-            .output()
-            .expect("running colmap");
-        assert!(
-            out.status.success(),
-            "colmap {args:?}: {}\n{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
+        run_colmap(&colmap, args);
     };
     let s = |p: &Path| p.to_str().unwrap().to_string();
     run(&["database_creator", "--database_path", &s(&empty)]);
