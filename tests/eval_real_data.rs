@@ -5,15 +5,12 @@
 //! compares with the baseline table there (SIFT is not bit-deterministic, hence the
 //! tolerances). Without the opt-in the test prints a
 //! notice and returns; with it, missing data or a missing `colmap` fail under `CI=true`.
+mod support;
+
 use std::path::Path;
 use std::process::Command;
 
-fn unavailable(what: &str) {
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!("{what} (CI=true: a missing prerequisite is a failure)");
-    }
-    eprintln!("notice: {what}; test not run");
-}
+use support::missing;
 
 fn json(args: &[&str]) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
@@ -43,10 +40,13 @@ fn sift_baseline_on_herz_jesus_matches_baseline_table() {
         "/../shared/data/strecha/Herz-Jesus-P8"
     ));
     if !scene.join("images").is_dir() {
-        return unavailable(&format!("{} is missing", scene.display()));
+        return missing(
+            &scene.display().to_string(),
+            "the Strecha scenes under ../shared/data",
+        );
     }
-    if Command::new("colmap").arg("-h").output().is_err() {
-        return unavailable("colmap is not installed (apt-get install -y colmap)");
+    if support::colmap().is_none() {
+        return;
     }
     let dir = tempfile::tempdir().unwrap();
     let workspace = dir.path().join("hj");

@@ -10,46 +10,18 @@ mod support;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use support::{colmap, opencv_images, weights, OPENCV_DATA as DATA};
 use tiepoint::colmap::database::Database;
-use tiepoint::matcher::weights_path::resolve_weights;
 
-const DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
 /// Network size used by these tests (graf is 800×640).
 const SIZE: &str = "640";
 
-fn missing(what: &str) -> bool {
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!("CI=true and {what} is missing");
-    }
-    eprintln!("notice: {what} is missing; this match_cli test checked nothing");
-    true
-}
-
-/// Everything the tests need, or `None` after the notice.
+/// Everything the tests need (the graf images, the weights, `colmap`), or `None`
+/// after the notice.
 fn requirements() -> Option<PathBuf> {
-    for f in ["graf1.png", "graf3.png"] {
-        if !Path::new(DATA).join(f).exists() {
-            missing(&format!("{DATA}/{f} (apt-get install -y opencv-doc)"));
-            return None;
-        }
-    }
-    let weights = match resolve_weights(None) {
-        Ok(p) if p.exists() => p,
-        _ => {
-            missing("the XFeat weights");
-            return None;
-        }
-    };
-    let colmap_ok = Command::new("colmap")
-        .arg("help")
-        .env("QT_QPA_PLATFORM", "offscreen")
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !colmap_ok {
-        missing("colmap");
-        return None;
-    }
+    opencv_images(&["graf1.png", "graf3.png"])?;
+    let weights = weights()?;
+    colmap()?;
     Some(weights)
 }
 

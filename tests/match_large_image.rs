@@ -12,8 +12,8 @@ use std::path::Path;
 use std::process::Command;
 
 use support::texture::value_noise;
+use support::weights;
 use tiepoint::colmap::database::Database;
-use tiepoint::matcher::weights_path::resolve_weights;
 
 const WIDTH: u32 = 6000;
 const HEIGHT: u32 = 4000;
@@ -39,15 +39,8 @@ fn write_image(path: &Path, shift: [f64; 2]) {
 
 #[test]
 fn a_6000_by_4000_pair_is_resized_and_matched_in_original_pixels() {
-    match resolve_weights(None) {
-        Ok(p) if p.exists() => {}
-        _ => {
-            if std::env::var("CI").as_deref() == Ok("true") {
-                panic!("CI=true and the XFeat weights are missing");
-            }
-            eprintln!("notice: the XFeat weights are missing; match_large_image checked nothing");
-            return;
-        }
+    if weights().is_none() {
+        return;
     }
     let dir = tempfile::tempdir().unwrap();
     let images = dir.path().join("images");

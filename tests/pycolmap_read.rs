@@ -12,31 +12,21 @@
 //! `colmap_scripts/setup.sh`; else the `python3` on PATH) and cached in
 //! `$TIEPOINT_CACHE/venv-pycolmap-4.2.1` (default `~/.cache/tiepoint`). Without Python
 //! or PyPI the test fails under `CI=true` and otherwise prints a notice and returns.
+mod support;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::Value;
+use support::{cache_dir, tiepoint_ok, unavailable};
 use tiepoint::synthetic::{Scene, SceneOptions};
 
 const PYCOLMAP_VERSION: &str = "4.2.1";
 const SEED: u64 = 5;
 
 fn skip_or_fail(why: &str) -> Option<PathBuf> {
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!("{why}; CI=true requires it");
-    }
-    eprintln!("notice: {why}; skipping this test (set CI=true to fail)");
+    unavailable(why);
     None
-}
-
-fn cache_dir() -> PathBuf {
-    if let Some(dir) = std::env::var_os("TIEPOINT_CACHE") {
-        return PathBuf::from(dir);
-    }
-    let home = std::env::var_os("HOME")
-        .map(PathBuf::from)
-        .unwrap_or_else(std::env::temp_dir);
-    home.join(".cache").join("tiepoint")
 }
 
 /// The venv's python with pycolmap installed, made on first use.
@@ -173,18 +163,6 @@ json.dump({"txt": model(req["txt"]), "bin": model(req["bin"]),
           open(sys.argv[2], "w"))
 "#;
 
-fn tiepoint(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
-        .args(args)
-        .output()
-        .expect("spawning tiepoint");
-    assert!(
-        out.status.success(),
-        "tiepoint {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).expect("mkdir");
     for entry in std::fs::read_dir(from).expect("read_dir") {
@@ -260,7 +238,7 @@ fn pycolmap_reads_the_model_and_database_tiepoint_wrote() {
     let dir = tempfile::tempdir().expect("temp dir");
     let scene_dir = dir.path().join("scene");
     let out = |p: &Path| p.to_str().expect("UTF-8").to_string();
-    tiepoint(&[
+    tiepoint_ok(&[
         "synth",
         "--database_only",
         "--output_path",
@@ -269,7 +247,7 @@ fn pycolmap_reads_the_model_and_database_tiepoint_wrote() {
         &SEED.to_string(),
     ]);
     let bin_dir = dir.path().join("gt_bin");
-    tiepoint(&[
+    tiepoint_ok(&[
         "model_convert",
         "--input_path",
         &out(&scene_dir.join("gt")),

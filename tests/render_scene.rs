@@ -18,31 +18,16 @@
 //!
 //! Needs `colmap` for the last test (`apt-get install -y colmap`): without it the test
 //! prints a notice and returns, except under `CI=true`, where it fails.
+mod support;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use support::{colmap, tiepoint_ok};
 use tiepoint::colmap::model::ply::read_ply;
 use tiepoint::colmap::model::read_model;
 use tiepoint::synthetic::render::{write_scene_files, RenderOptions, RenderScene};
-
-fn colmap() -> Option<PathBuf> {
-    let found = std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|p| p.join("colmap"))
-            .find(|p| p.is_file())
-    });
-    match found {
-        Some(p) => Some(p),
-        None if std::env::var("CI").as_deref() == Ok("true") => {
-            panic!("colmap is not installed (apt-get install -y colmap); CI=true requires it")
-        }
-        None => {
-            eprintln!("notice: colmap not found on PATH; skipping this test (set CI=true to fail)");
-            None
-        }
-    }
-}
 
 /// A small scene: few, small images, so the tests stay quick.
 fn small_options(seed: u64) -> RenderOptions {
@@ -291,19 +276,6 @@ fn building_silhouette_lands_where_the_gt_model_projects_it() {
     );
 }
 
-fn tiepoint(args: &[&str]) {
-    let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
-        .args(args)
-        .output()
-        .expect("spawning tiepoint");
-    assert!(
-        out.status.success(),
-        "tiepoint {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 fn files_under(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
@@ -378,7 +350,7 @@ fn synth_cli_renders_by_default_and_refuses_to_overwrite() {
     let s = out.to_str().expect("UTF-8");
     // The default scene at one ray per pixel (the default is 3x3): the files the
     // demo reads.
-    tiepoint(&[
+    tiepoint_ok(&[
         "synth",
         "--output_path",
         s,

@@ -6,31 +6,16 @@
 //! Real photographs: OpenCV's graf1/graf3 (`apt-get install -y opencv-doc`), the real
 //! XFeat weights. When one is missing the test fails under `CI=true` and otherwise
 //! prints a notice and returns.
+mod support;
+
 use std::path::Path;
 use std::process::Command;
 
+use support::{opencv_images, weights, OPENCV_DATA as DATA};
 use tiepoint::colmap::database::Database;
-use tiepoint::matcher::weights_path::resolve_weights;
-
-const DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
 
 fn have_requirements() -> bool {
-    let missing = |what: &str| {
-        if std::env::var("CI").as_deref() == Ok("true") {
-            panic!("CI=true and {what} is missing");
-        }
-        eprintln!("notice: {what} is missing; this tracks_stats_cli test checked nothing");
-        false
-    };
-    for f in ["graf1.png", "graf3.png"] {
-        if !Path::new(DATA).join(f).exists() {
-            return missing(&format!("{DATA}/{f} (apt-get install -y opencv-doc)"));
-        }
-    }
-    match resolve_weights(None) {
-        Ok(p) if p.exists() => true,
-        _ => missing("the XFeat weights"),
-    }
+    opencv_images(&["graf1.png", "graf3.png"]).is_some() && weights().is_some()
 }
 
 /// Runs `tiepoint match` at 640 px; returns stderr, asserting exit code 0.

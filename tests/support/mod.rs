@@ -35,10 +35,16 @@ pub fn under_ci() -> bool {
 /// Applies the CI rule to something the test needs and does not have: panics under
 /// `CI=true`, else prints a notice naming what is missing (and returns).
 pub fn missing(what: &str, how_to_get_it: &str) {
+    unavailable(&format!("{what} is missing ({how_to_get_it})"));
+}
+
+/// The CI rule for a prerequisite that failed for another reason (`why`): panics
+/// under `CI=true`, else prints a notice (and returns).
+pub fn unavailable(why: &str) {
     if under_ci() {
-        panic!("{what} is missing ({how_to_get_it}); CI=true requires it");
+        panic!("{why}; CI=true requires it");
     }
-    eprintln!("notice: {what} is missing ({how_to_get_it}); skipping (set CI=true to fail)");
+    eprintln!("notice: {why}; skipping (set CI=true to fail)");
 }
 
 /// A program on PATH, or `None` (after [`missing`]'s notice) when it is absent.
