@@ -1,14 +1,19 @@
 //! tiepoint: detector-free matching and post-mapper refinement for COLMAP.
 //!
-//! Layers, bottom to top (dependencies point downward):
-//! - [`util`]: small shared helpers (seeded RNG, atomic folder writes).
+//! Layers, bottom to top (dependencies point downward; the rules are in
+//! `ARCHITECTURE.md`):
+//! - [`util`]: small shared helpers (seeded RNG, atomic writes, the LRU cache).
 //! - [`colmap`]: COLMAP's database and sparse-model formats, camera models.
 //! - [`geometry`]: rigid transforms, two-view estimators, triangulation, alignment.
+//! - `image`: the grey image and the patch matcher below matcher and refine.
 //! - [`synthetic`]: seeded scenes with exact ground truth for tests and benchmarks.
 //! - [`eval`]: the paper's metrics against ground truth.
 //! - [`tracks`]: per-pair matches to COLMAP keypoints and tracks (track connection).
-//! - [`matcher`]: XFeat in Rust, detector-free matching.
-//! - [`report`]: small raster pictures for reports (PNG).
+//! - [`matcher`]: XFeat in Rust, detector-free matching, the match job.
+//! - `gpu` (feature `gpu`): the matcher's compute on the GPU.
+//! - [`refine`]: after the mapper: track refinement and bundle adjustment rounds.
+//! - `demo`: the demo workflow (render, COLMAP SIFT and tiepoint, evaluation).
+//! - [`report`]: small raster pictures and the demo's report.
 //! - [`cli`]: one file per subcommand.
 pub mod cli;
 pub mod colmap;
