@@ -200,6 +200,53 @@ impl Poly {
 /// Essential matrices (up to 10) consistent with five correspondences in normalised
 /// coordinates. Each is scaled to unit Frobenius norm.
 pub fn essential_five_point(x1: &[Vector2<f64>; 5], x2: &[Vector2<f64>; 5]) -> Vec<Matrix3<f64>> {
+    let Some(basis) = essential_null_space(x1, x2) else {
+        return Vec::new();
+    };
+    let equations = essential_constraints(&basis);
+    let Some(action) = action_matrix(&equations) else {
+        return Vec::new();
+    };
+    let eigenvalues = action.complex_eigenvalues();
+    let mut solutions = Vec::new();
+    for lambda in eigenvalues.iter() {
+        if lambda.im.abs() > 1e-8 * (1.0 + lambda.re.abs()) || !lambda.re.is_finite() {
+            continue;
+        }
+        let shifted = action - SMatrix::<f64, 10, 10>::identity() * lambda.re;
+        let svd = shifted.svd(false, true);
+        let Some(v_t) = svd.v_t else { continue };
+        let Some(smallest) =
+            (0..10).min_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]))
+        else {
+            continue;
+        };
+        let v = v_t.row(smallest);
+        if v[9].abs() < 1e-12 {
+            continue;
+        }
+        let (x, y, z) = (v[6] / v[9], v[7] / v[9], v[8] / v[9]);
+        let mut m = Matrix3::zeros();
+        for i in 0..3 {
+            for j in 0..3 {
+                let k = 3 * i + j;
+                m[(i, j)] = x * basis[0][k] + y * basis[1][k] + z * basis[2][k] + basis[3][k];
+            }
+        }
+        let norm = m.norm();
+        if norm > 0.0 && norm.is_finite() {
+            solutions.push(m / norm);
+        }
+    }
+    solutions
+}
+
+/// The 4-dimensional null space of the five epipolar constraints (`E` row-major as a
+/// 9-vector): the right singular vectors of the four smallest singular values.
+fn essential_null_space(
+    x1: &[Vector2<f64>; 5],
+    x2: &[Vector2<f64>; 5],
+) -> Option<Vec<SVector<f64, 9>>> {
     // Epipolar constraint rows: x2^T E x1 = sum_ij x2_i x1_j E_ij (E row-major).
     let mut q = SMatrix::<f64, 9, 9>::zeros();
     for k in 0..5 {
@@ -212,14 +259,16 @@ pub fn essential_five_point(x1: &[Vector2<f64>; 5], x2: &[Vector2<f64>; 5]) -> V
         }
     }
     let svd = q.svd(false, true);
-    let Some(v_t) = svd.v_t else {
-        return Vec::new();
-    };
+    let v_t = svd.v_t?;
     let mut order: Vec<usize> = (0..9).collect();
     order.sort_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]));
     // The four smallest singular values span the null space.
-    let basis: Vec<SVector<f64, 9>> = order[..4].iter().map(|&r| v_t.row(r).transpose()).collect();
+    Some(order[..4].iter().map(|&r| v_t.row(r).transpose()).collect())
+}
 
+/// The ten cubic constraints on `E = x X + y Y + z Z + W`: `det E = 0` and
+/// `2 E E^T E - tr(E E^T) E = 0`.
+fn essential_constraints(basis: &[SVector<f64, 9>]) -> Vec<Poly> {
     let mut e = [[Poly::zero(); 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
@@ -273,6 +322,12 @@ pub fn essential_five_point(x1: &[Vector2<f64>; 5], x2: &[Vector2<f64>; 5]) -> V
             equations.push(s.scale(2.0).add(&trace.mul(&e[i][j]).scale(-1.0)));
         }
     }
+    equations
+}
+
+/// Gauss–Jordan elimination of the ten cubic monomials, then the action matrix of
+/// multiplication by `x` on the quotient basis; `None` when the elimination fails.
+fn action_matrix(equations: &[Poly]) -> Option<SMatrix<f64, 10, 10>> {
     let mut left = SMatrix::<f64, 10, 10>::zeros();
     let mut right = SMatrix::<f64, 10, 10>::zeros();
     for (r, eq) in equations.iter().enumerate() {
@@ -281,11 +336,9 @@ pub fn essential_five_point(x1: &[Vector2<f64>; 5], x2: &[Vector2<f64>; 5]) -> V
             right[(r, c)] = eq.0[10 + c];
         }
     }
-    let Some(reduced) = left.lu().solve(&right) else {
-        return Vec::new();
-    };
+    let reduced = left.lu().solve(&right)?;
     if !reduced.iter().all(|v| v.is_finite()) {
-        return Vec::new();
+        return None;
     }
     // Action matrix of multiplication by x on the basis [x², xy, xz, y², yz, z², x, y, z, 1].
     let mut action = SMatrix::<f64, 10, 10>::zeros();
@@ -298,39 +351,7 @@ pub fn essential_five_point(x1: &[Vector2<f64>; 5], x2: &[Vector2<f64>; 5]) -> V
     action[(7, 1)] = 1.0;
     action[(8, 2)] = 1.0;
     action[(9, 6)] = 1.0;
-
-    let eigenvalues = action.complex_eigenvalues();
-    let mut solutions = Vec::new();
-    for lambda in eigenvalues.iter() {
-        if lambda.im.abs() > 1e-8 * (1.0 + lambda.re.abs()) || !lambda.re.is_finite() {
-            continue;
-        }
-        let shifted = action - SMatrix::<f64, 10, 10>::identity() * lambda.re;
-        let svd = shifted.svd(false, true);
-        let Some(v_t) = svd.v_t else { continue };
-        let Some(smallest) =
-            (0..10).min_by(|&a, &b| svd.singular_values[a].total_cmp(&svd.singular_values[b]))
-        else {
-            continue;
-        };
-        let v = v_t.row(smallest);
-        if v[9].abs() < 1e-12 {
-            continue;
-        }
-        let (x, y, z) = (v[6] / v[9], v[7] / v[9], v[8] / v[9]);
-        let mut m = Matrix3::zeros();
-        for i in 0..3 {
-            for j in 0..3 {
-                let k = 3 * i + j;
-                m[(i, j)] = x * basis[0][k] + y * basis[1][k] + z * basis[2][k] + basis[3][k];
-            }
-        }
-        let norm = m.norm();
-        if norm > 0.0 && norm.is_finite() {
-            solutions.push(m / norm);
-        }
-    }
-    solutions
+    Some(action)
 }
 
 // ---------------------------------------------------------------------------------

@@ -148,6 +148,43 @@ pub fn facade_color(
     footprint: f64,
 ) -> Rgb {
     let s = style.seed;
+    let wall = wall_color(style, face, u, z, footprint);
+
+    // Parapet band at the top.
+    if z > height - 0.45 {
+        return scale(mix(wall, [0.55, 0.55, 0.55], 0.6), 0.85);
+    }
+    // Storeys and bays; walls shorter than a bay get none.
+    let floor = (z / style.floor_height).floor();
+    let dz = z - floor * style.floor_height;
+    // A cornice (lighter band with a shadowed lower edge) at every storey's floor.
+    if floor >= 1.0 && dz < 0.22 {
+        let cornice = scale(mix(wall, [0.8, 0.78, 0.74], 0.5), 1.05);
+        let lip = band(dz, 0.0, 0.05, footprint);
+        return mix(cornice, scale(wall, 0.5), lip);
+    }
+    let bays = ((width - 1.0) / style.bay_width).floor();
+    if bays < 1.0 {
+        return wall;
+    }
+    let margin = 0.5 * (width - bays * style.bay_width);
+    let bay = ((u - margin) / style.bay_width).floor();
+    if bay < 0.0 || bay >= bays {
+        return wall;
+    }
+    let du = u - margin - (bay + 0.5) * style.bay_width;
+    let key = [s, face, floor as i64 as u64, bay as i64 as u64];
+    let cell = BayCell { key, du, dz };
+    if floor == 0.0 {
+        return shop_front_color(style, face, u, z, &cell, wall, footprint);
+    }
+    window_color(style, face, u, z, &cell, wall, footprint)
+}
+
+/// The bare wall at `(u, z)`: brick courses or plaster, then stains at the scale of
+/// metres.
+fn wall_color(style: &FacadeStyle, face: u64, u: f64, z: f64, footprint: f64) -> Rgb {
+    let s = style.seed;
     // Wall: brick courses or plaster.
     let mut wall = style.wall;
     if style.brick {
@@ -181,79 +218,90 @@ pub fn facade_color(
     }
     // Stains at the scale of metres, darker towards the ground.
     let stain = fbm(s, 21 + face, u, z, 4.0, 3, footprint);
-    wall = scale(wall, 0.78 + 0.4 * stain - 0.08 * (-z / 2.0).exp());
+    scale(wall, 0.78 + 0.4 * stain - 0.08 * (-z / 2.0).exp())
+}
 
-    // Parapet band at the top.
-    if z > height - 0.45 {
-        return scale(mix(wall, [0.55, 0.55, 0.55], 0.6), 0.85);
-    }
-    // Storeys and bays; walls shorter than a bay get none.
-    let floor = (z / style.floor_height).floor();
-    let dz = z - floor * style.floor_height;
-    // A cornice (lighter band with a shadowed lower edge) at every storey's floor.
-    if floor >= 1.0 && dz < 0.22 {
-        let cornice = scale(mix(wall, [0.8, 0.78, 0.74], 0.5), 1.05);
-        let lip = band(dz, 0.0, 0.05, footprint);
-        return mix(cornice, scale(wall, 0.5), lip);
-    }
-    let bays = ((width - 1.0) / style.bay_width).floor();
-    if bays < 1.0 {
-        return wall;
-    }
-    let margin = 0.5 * (width - bays * style.bay_width);
-    let bay = ((u - margin) / style.bay_width).floor();
-    if bay < 0.0 || bay >= bays {
-        return wall;
-    }
-    let du = u - margin - (bay + 0.5) * style.bay_width;
-    let key = [s, face, floor as i64 as u64, bay as i64 as u64];
+/// Where a facade point lies in its storey and bay: the hash key of the bay
+/// (seed, face, storey, bay) and the offsets from the bay's axis (`du`) and from the
+/// storey's floor (`dz`), metres.
+struct BayCell {
+    key: [u64; 4],
+    du: f64,
+    dz: f64,
+}
+
+/// A ground-floor bay: shop window or door, sign, posters.
+fn shop_front_color(
+    style: &FacadeStyle,
+    face: u64,
+    u: f64,
+    z: f64,
+    cell: &BayCell,
+    wall: Rgb,
+    footprint: f64,
+) -> Rgb {
+    let s = style.seed;
+    let (key, du, dz) = (cell.key, cell.du, cell.dz);
     let r = |c: u64| hash01(&[key[0], key[1], key[2], key[3], c]);
-
-    if floor == 0.0 {
-        // Ground floor: shop windows, doors and signs.
-        let kind = r(1);
-        let half_w = 0.5 * style.bay_width * (0.55 + 0.3 * r(2));
-        let top = style.floor_height * (0.7 + 0.12 * r(3));
-        let inside_u = band(du, -half_w, half_w, footprint);
-        let inside_z = band(dz, 0.05, top, footprint);
-        let glass = scale([0.12, 0.15, 0.18], 0.6 + 0.8 * r(4));
-        let door = scale([0.35, 0.22, 0.12], 0.6 + 0.6 * r(5));
-        let fill = if kind < 0.3 { door } else { glass };
-        let sign_z = band(dz, top + 0.1, top + 0.1 + 0.45, footprint);
-        let sign_u = band(du, -half_w, half_w, footprint);
-        let sign_color = [0.2 + 0.7 * r(6), 0.2 + 0.7 * r(7), 0.2 + 0.7 * r(8)];
-        // Letters: a band of blocks on the sign.
-        let letter = band((du * 4.0 + 10.0 * r(9)).fract(), 0.0, 0.6, footprint * 4.0)
-            * band(dz - top - 0.1, 0.12, 0.33, footprint);
-        let sign = mix(
-            sign_color,
-            scale(sign_color, 0.25),
-            letter * detail_weight(0.25, footprint),
-        );
-        let mut c = mix(wall, fill, inside_u * inside_z);
-        if r(10) < 0.7 {
-            c = mix(c, sign, sign_z * sign_u);
-        }
-        // Posters and graffiti on the wall between shop fronts.
-        if r(19) < 0.4 {
-            let x = if r(20) < 0.5 {
-                -0.5 * style.bay_width + 0.05
-            } else {
-                half_w + 0.05
-            };
-            let pw = (0.5 * style.bay_width - half_w - 0.1).max(0.2);
-            let poster = fbm(s, 91 + face, u * 2.0, z * 2.0, 0.4, 4, footprint * 2.0);
-            let pc = mix(
-                [0.9 * r(21), 0.9 * r(22), 0.9 * r(23)],
-                [0.95, 0.92, 0.85],
-                poster,
-            );
-            let b = band(du, x, x + pw, footprint)
-                * band(dz, 0.6 + 0.6 * r(24), 1.6 + 0.6 * r(24), footprint);
-            c = mix(c, pc, b);
-        }
-        return c;
+    // Ground floor: shop windows, doors and signs.
+    let kind = r(1);
+    let half_w = 0.5 * style.bay_width * (0.55 + 0.3 * r(2));
+    let top = style.floor_height * (0.7 + 0.12 * r(3));
+    let inside_u = band(du, -half_w, half_w, footprint);
+    let inside_z = band(dz, 0.05, top, footprint);
+    let glass = scale([0.12, 0.15, 0.18], 0.6 + 0.8 * r(4));
+    let door = scale([0.35, 0.22, 0.12], 0.6 + 0.6 * r(5));
+    let fill = if kind < 0.3 { door } else { glass };
+    let sign_z = band(dz, top + 0.1, top + 0.1 + 0.45, footprint);
+    let sign_u = band(du, -half_w, half_w, footprint);
+    let sign_color = [0.2 + 0.7 * r(6), 0.2 + 0.7 * r(7), 0.2 + 0.7 * r(8)];
+    // Letters: a band of blocks on the sign.
+    let letter = band((du * 4.0 + 10.0 * r(9)).fract(), 0.0, 0.6, footprint * 4.0)
+        * band(dz - top - 0.1, 0.12, 0.33, footprint);
+    let sign = mix(
+        sign_color,
+        scale(sign_color, 0.25),
+        letter * detail_weight(0.25, footprint),
+    );
+    let mut c = mix(wall, fill, inside_u * inside_z);
+    if r(10) < 0.7 {
+        c = mix(c, sign, sign_z * sign_u);
     }
+    // Posters and graffiti on the wall between shop fronts.
+    if r(19) < 0.4 {
+        let x = if r(20) < 0.5 {
+            -0.5 * style.bay_width + 0.05
+        } else {
+            half_w + 0.05
+        };
+        let pw = (0.5 * style.bay_width - half_w - 0.1).max(0.2);
+        let poster = fbm(s, 91 + face, u * 2.0, z * 2.0, 0.4, 4, footprint * 2.0);
+        let pc = mix(
+            [0.9 * r(21), 0.9 * r(22), 0.9 * r(23)],
+            [0.95, 0.92, 0.85],
+            poster,
+        );
+        let b = band(du, x, x + pw, footprint)
+            * band(dz, 0.6 + 0.6 * r(24), 1.6 + 0.6 * r(24), footprint);
+        c = mix(c, pc, b);
+    }
+    c
+}
+
+/// An upper-storey bay: a window with frame, glass, curtain, sill, shutters and what
+/// hangs below it, or bare wall.
+fn window_color(
+    style: &FacadeStyle,
+    face: u64,
+    u: f64,
+    z: f64,
+    cell: &BayCell,
+    wall: Rgb,
+    footprint: f64,
+) -> Rgb {
+    let s = style.seed;
+    let (key, du, dz) = (cell.key, cell.du, cell.dz);
+    let r = |c: u64| hash01(&[key[0], key[1], key[2], key[3], c]);
     if r(1) < style.blank_probability {
         return wall;
     }

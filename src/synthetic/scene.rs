@@ -623,6 +623,239 @@ fn jitter_color(rng: &mut Rng, base: [f64; 3], amount: f64) -> [u8; 3] {
     rgb
 }
 
+/// The cameras of the scene, aerial ones first, then ground ones, ids from 1; with
+/// the aerial and the ground camera ids.
+fn make_cameras(options: &SceneOptions) -> (BTreeMap<u32, Camera>, Vec<u32>, Vec<u32>) {
+    let mut cameras = BTreeMap::new();
+    let mut camera_id = 0u32;
+    let mut aerial_camera_ids = Vec::new();
+    for spec in &options.aerial_cameras {
+        camera_id += 1;
+        cameras.insert(camera_id, spec.to_camera(camera_id));
+        aerial_camera_ids.push(camera_id);
+    }
+    let mut ground_camera_ids = Vec::new();
+    for spec in &options.ground_cameras {
+        camera_id += 1;
+        cameras.insert(camera_id, spec.to_camera(camera_id));
+        ground_camera_ids.push(camera_id);
+    }
+    (cameras, aerial_camera_ids, ground_camera_ids)
+}
+
+/// One image of the scene while it is generated.
+struct View {
+    image_id: u32,
+    name: String,
+    camera_id: u32,
+    spec: CameraSpec,
+    r_max: f64,
+    pose: Pose,
+}
+
+/// The aerial views, image ids from 1, on a circle around the scene.
+fn aerial_views(options: &SceneOptions, camera_ids: &[u32], rng: &mut Rng) -> Vec<View> {
+    let mut views = Vec::new();
+    let mut image_id = 0u32;
+    let tau = std::f64::consts::TAU;
+    let n_aerial = options.num_aerial_images;
+    let aerial_radius = options.aerial_altitude * options.aerial_tilt_deg.to_radians().tan();
+    for i in 0..n_aerial {
+        image_id += 1;
+        let azimuth =
+            tau * i as f64 / n_aerial as f64 + rng.range(-0.05, 0.05) * tau / n_aerial as f64;
+        let radius = aerial_radius * rng.range(0.95, 1.05);
+        let center = Vector3::new(
+            radius * azimuth.cos(),
+            radius * azimuth.sin(),
+            options.aerial_altitude * rng.range(0.97, 1.03),
+        );
+        let target = Vector3::new(rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), 0.0);
+        let roll = rng.range(-1.0, 1.0) * options.aerial_roll_deg.to_radians();
+        let which = i % options.aerial_cameras.len();
+        views.push(View {
+            image_id,
+            name: format!("aerial_{i:03}.png"),
+            camera_id: camera_ids[which],
+            spec: options.aerial_cameras[which].clone(),
+            r_max: options.aerial_cameras[which].max_normalized_radius(),
+            pose: look_at(center, target, roll),
+        });
+    }
+    views
+}
+
+/// The ground views on the ring, image ids after the aerial ones.
+fn ground_views(
+    options: &SceneOptions,
+    camera_ids: &[u32],
+    buildings: &[Building],
+    rng: &mut Rng,
+) -> Result<Vec<View>, SyntheticError> {
+    let mut views = Vec::new();
+    let mut image_id = options.num_aerial_images as u32;
+    let tau = std::f64::consts::TAU;
+    let n_ground = options.num_ground_images;
+    for j in 0..n_ground {
+        image_id += 1;
+        let azimuth =
+            tau * j as f64 / n_ground as f64 + rng.range(-0.1, 0.1) * tau / n_ground as f64;
+        let radius = options.ground_ring_radius * rng.range(0.95, 1.05);
+        let height = options.ground_camera_height;
+        let center = Vector3::new(radius * azimuth.cos(), radius * azimuth.sin(), height);
+        let target = Vector3::new(
+            rng.range(-3.0, 3.0),
+            rng.range(-3.0, 3.0),
+            height + rng.range(0.0, 3.0),
+        );
+        let roll = rng.range(-2.0, 2.0).to_radians();
+        let name = format!("ground_{j:03}.png");
+        if let Some(b) = buildings.iter().position(|b| b.contains(&center, 0.5)) {
+            return Err(SyntheticError::CameraInsideBuilding {
+                image_name: name,
+                building: b,
+            });
+        }
+        let which = j % options.ground_cameras.len();
+        views.push(View {
+            image_id,
+            name,
+            camera_id: camera_ids[which],
+            spec: options.ground_cameras[which].clone(),
+            r_max: options.ground_cameras[which].max_normalized_radius(),
+            pose: look_at(center, target, roll),
+        });
+    }
+    Ok(views)
+}
+
+/// Visibility and exact projections: per view, (candidate index, keypoint xy) in a
+/// seeded shuffled order; and how many views see each candidate.
+#[allow(clippy::type_complexity)]
+fn observe(
+    options: &SceneOptions,
+    views: &[View],
+    candidates: &[Candidate],
+    buildings: &[Building],
+    rng: &mut Rng,
+) -> (Vec<Vec<(usize, Vector2<f64>)>>, Vec<usize>) {
+    let cos_max_incidence = options.max_incidence_deg.to_radians().cos();
+    let mut observations: Vec<Vec<(usize, Vector2<f64>)>> = Vec::with_capacity(views.len());
+    let mut seen_by = vec![0usize; candidates.len()];
+    for view in views {
+        let mut obs = Vec::new();
+        for (c, cand) in candidates.iter().enumerate() {
+            let to_camera = view.pose.center - cand.point_in_world;
+            let distance = to_camera.norm();
+            if cand.normal_in_world.dot(&to_camera) < cos_max_incidence * distance {
+                continue;
+            }
+            let point_in_cam = view.pose.rotation * cand.point_in_world + view.pose.tvec;
+            let Some(xy) = view.spec.project_within(&point_in_cam, view.r_max) else {
+                continue;
+            };
+            if !view.spec.contains(&xy) {
+                continue;
+            }
+            let start = cand.point_in_world + cand.normal_in_world * 1e-6;
+            if buildings
+                .iter()
+                .any(|b| b.intersects_segment(&start, &view.pose.center))
+            {
+                continue;
+            }
+            obs.push((c, xy));
+        }
+        if options.pixel_noise_std > 0.0 {
+            obs = obs
+                .into_iter()
+                .filter_map(|(c, xy)| {
+                    let noisy =
+                        xy + Vector2::new(rng.normal(), rng.normal()) * options.pixel_noise_std;
+                    view.spec.contains(&noisy).then_some((c, noisy))
+                })
+                .collect();
+        }
+        // Seeded shuffle (Fisher–Yates): keypoint order says nothing about points.
+        for i in (1..obs.len()).rev() {
+            let j = rng.below(i as u64 + 1) as usize;
+            obs.swap(i, j);
+        }
+        for &(c, _) in &obs {
+            seen_by[c] += 1;
+        }
+        observations.push(obs);
+    }
+    (observations, seen_by)
+}
+
+/// Point ids from 1 for the candidates seen often enough, in candidate order: the id
+/// of each candidate (if any), the 3D points (empty tracks) and their surfaces.
+#[allow(clippy::type_complexity)]
+fn number_points(
+    options: &SceneOptions,
+    candidates: &[Candidate],
+    seen_by: &[usize],
+) -> (
+    Vec<Option<u64>>,
+    BTreeMap<u64, Point3D>,
+    BTreeMap<u64, SurfacePoint>,
+) {
+    let mut point_id_of = vec![None; candidates.len()];
+    let mut points3d = BTreeMap::new();
+    let mut surface_points = BTreeMap::new();
+    let mut next_point_id = 0u64;
+    for (c, cand) in candidates.iter().enumerate() {
+        if seen_by[c] >= options.min_track_length {
+            next_point_id += 1;
+            point_id_of[c] = Some(next_point_id);
+            let p = &cand.point_in_world;
+            points3d.insert(
+                next_point_id,
+                Point3D {
+                    point3d_id: next_point_id,
+                    xyz: [p.x, p.y, p.z],
+                    rgb: cand.rgb,
+                    error: 0.0,
+                    track: Vec::new(),
+                },
+            );
+            let n = &cand.normal_in_world;
+            surface_points.insert(
+                next_point_id,
+                SurfacePoint {
+                    surface: cand.surface,
+                    normal_in_world: [n.x, n.y, n.z],
+                },
+            );
+        }
+    }
+    (point_id_of, points3d, surface_points)
+}
+
+/// Correspondences of every pair through the shared point ids (pairs with at least
+/// `min_pair_correspondences`), sorted.
+fn pair_correspondences(
+    options: &SceneOptions,
+    views: &[View],
+    keypoint_of: &[BTreeMap<u64, u32>],
+) -> BTreeMap<(u32, u32), Vec<[u32; 2]>> {
+    let mut correspondences = BTreeMap::new();
+    for a in 0..views.len() {
+        for b in (a + 1)..views.len() {
+            let mut pairs: Vec<[u32; 2]> = keypoint_of[a]
+                .iter()
+                .filter_map(|(id, &ka)| keypoint_of[b].get(id).map(|&kb| [ka, kb]))
+                .collect();
+            if pairs.len() >= options.min_pair_correspondences {
+                pairs.sort_unstable();
+                correspondences.insert((views[a].image_id, views[b].image_id), pairs);
+            }
+        }
+    }
+    correspondences
+}
+
 impl Scene {
     /// Generates the scene for `options` (checked first).
     pub fn generate(options: &SceneOptions) -> Result<Scene, SyntheticError> {
@@ -630,170 +863,19 @@ impl Scene {
         let mut rng = Rng::new(options.seed);
         let buildings = place_buildings(options, &mut rng)?;
         let candidates = sample_points(options, &buildings, &mut rng)?;
-
-        // Cameras: aerial ones first, then ground ones, ids from 1.
-        let mut cameras = BTreeMap::new();
-        let mut camera_id = 0u32;
-        let mut aerial_camera_ids = Vec::new();
-        for spec in &options.aerial_cameras {
-            camera_id += 1;
-            cameras.insert(camera_id, spec.to_camera(camera_id));
-            aerial_camera_ids.push(camera_id);
-        }
-        let mut ground_camera_ids = Vec::new();
-        for spec in &options.ground_cameras {
-            camera_id += 1;
-            cameras.insert(camera_id, spec.to_camera(camera_id));
-            ground_camera_ids.push(camera_id);
-        }
-
-        struct View {
-            image_id: u32,
-            name: String,
-            camera_id: u32,
-            spec: CameraSpec,
-            r_max: f64,
-            pose: Pose,
-        }
-        let mut views = Vec::new();
-        let mut image_id = 0u32;
-        let tau = std::f64::consts::TAU;
+        let (cameras, aerial_camera_ids, ground_camera_ids) = make_cameras(options);
+        let mut views = aerial_views(options, &aerial_camera_ids, &mut rng);
+        views.extend(ground_views(
+            options,
+            &ground_camera_ids,
+            &buildings,
+            &mut rng,
+        )?);
         let n_aerial = options.num_aerial_images;
-        let aerial_radius = options.aerial_altitude * options.aerial_tilt_deg.to_radians().tan();
-        for i in 0..n_aerial {
-            image_id += 1;
-            let azimuth =
-                tau * i as f64 / n_aerial as f64 + rng.range(-0.05, 0.05) * tau / n_aerial as f64;
-            let radius = aerial_radius * rng.range(0.95, 1.05);
-            let center = Vector3::new(
-                radius * azimuth.cos(),
-                radius * azimuth.sin(),
-                options.aerial_altitude * rng.range(0.97, 1.03),
-            );
-            let target = Vector3::new(rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), 0.0);
-            let roll = rng.range(-1.0, 1.0) * options.aerial_roll_deg.to_radians();
-            let which = i % options.aerial_cameras.len();
-            views.push(View {
-                image_id,
-                name: format!("aerial_{i:03}.png"),
-                camera_id: aerial_camera_ids[which],
-                spec: options.aerial_cameras[which].clone(),
-                r_max: options.aerial_cameras[which].max_normalized_radius(),
-                pose: look_at(center, target, roll),
-            });
-        }
         let n_ground = options.num_ground_images;
-        for j in 0..n_ground {
-            image_id += 1;
-            let azimuth =
-                tau * j as f64 / n_ground as f64 + rng.range(-0.1, 0.1) * tau / n_ground as f64;
-            let radius = options.ground_ring_radius * rng.range(0.95, 1.05);
-            let height = options.ground_camera_height;
-            let center = Vector3::new(radius * azimuth.cos(), radius * azimuth.sin(), height);
-            let target = Vector3::new(
-                rng.range(-3.0, 3.0),
-                rng.range(-3.0, 3.0),
-                height + rng.range(0.0, 3.0),
-            );
-            let roll = rng.range(-2.0, 2.0).to_radians();
-            let name = format!("ground_{j:03}.png");
-            if let Some(b) = buildings.iter().position(|b| b.contains(&center, 0.5)) {
-                return Err(SyntheticError::CameraInsideBuilding {
-                    image_name: name,
-                    building: b,
-                });
-            }
-            let which = j % options.ground_cameras.len();
-            views.push(View {
-                image_id,
-                name,
-                camera_id: ground_camera_ids[which],
-                spec: options.ground_cameras[which].clone(),
-                r_max: options.ground_cameras[which].max_normalized_radius(),
-                pose: look_at(center, target, roll),
-            });
-        }
-
-        // Visibility and exact projections.
-        let cos_max_incidence = options.max_incidence_deg.to_radians().cos();
-        // observations[view] = (candidate index, keypoint xy)
-        let mut observations: Vec<Vec<(usize, Vector2<f64>)>> = Vec::with_capacity(views.len());
-        let mut seen_by = vec![0usize; candidates.len()];
-        for view in &views {
-            let mut obs = Vec::new();
-            for (c, cand) in candidates.iter().enumerate() {
-                let to_camera = view.pose.center - cand.point_in_world;
-                let distance = to_camera.norm();
-                if cand.normal_in_world.dot(&to_camera) < cos_max_incidence * distance {
-                    continue;
-                }
-                let point_in_cam = view.pose.rotation * cand.point_in_world + view.pose.tvec;
-                let Some(xy) = view.spec.project_within(&point_in_cam, view.r_max) else {
-                    continue;
-                };
-                if !view.spec.contains(&xy) {
-                    continue;
-                }
-                let start = cand.point_in_world + cand.normal_in_world * 1e-6;
-                if buildings
-                    .iter()
-                    .any(|b| b.intersects_segment(&start, &view.pose.center))
-                {
-                    continue;
-                }
-                obs.push((c, xy));
-            }
-            if options.pixel_noise_std > 0.0 {
-                obs = obs
-                    .into_iter()
-                    .filter_map(|(c, xy)| {
-                        let noisy =
-                            xy + Vector2::new(rng.normal(), rng.normal()) * options.pixel_noise_std;
-                        view.spec.contains(&noisy).then_some((c, noisy))
-                    })
-                    .collect();
-            }
-            // Seeded shuffle (Fisher–Yates): keypoint order says nothing about points.
-            for i in (1..obs.len()).rev() {
-                let j = rng.below(i as u64 + 1) as usize;
-                obs.swap(i, j);
-            }
-            for &(c, _) in &obs {
-                seen_by[c] += 1;
-            }
-            observations.push(obs);
-        }
-
-        // Point ids from 1 for the candidates seen often enough, in candidate order.
-        let mut point_id_of = vec![None; candidates.len()];
-        let mut points3d = BTreeMap::new();
-        let mut surface_points = BTreeMap::new();
-        let mut next_point_id = 0u64;
-        for (c, cand) in candidates.iter().enumerate() {
-            if seen_by[c] >= options.min_track_length {
-                next_point_id += 1;
-                point_id_of[c] = Some(next_point_id);
-                let p = &cand.point_in_world;
-                points3d.insert(
-                    next_point_id,
-                    Point3D {
-                        point3d_id: next_point_id,
-                        xyz: [p.x, p.y, p.z],
-                        rgb: cand.rgb,
-                        error: 0.0,
-                        track: Vec::new(),
-                    },
-                );
-                let n = &cand.normal_in_world;
-                surface_points.insert(
-                    next_point_id,
-                    SurfacePoint {
-                        surface: cand.surface,
-                        normal_in_world: [n.x, n.y, n.z],
-                    },
-                );
-            }
-        }
+        let (observations, seen_by) = observe(options, &views, &candidates, &buildings, &mut rng);
+        let (point_id_of, mut points3d, surface_points) =
+            number_points(options, &candidates, &seen_by);
 
         // Images, tracks and reprojection errors of the (possibly noisy) keypoints.
         let mut images = BTreeMap::new();
@@ -843,20 +925,7 @@ impl Scene {
             point.error = sum / point.track.len().max(1) as f64;
         }
 
-        // Correspondences of every pair through the shared point ids.
-        let mut correspondences = BTreeMap::new();
-        for a in 0..views.len() {
-            for b in (a + 1)..views.len() {
-                let mut pairs: Vec<[u32; 2]> = keypoint_of[a]
-                    .iter()
-                    .filter_map(|(id, &ka)| keypoint_of[b].get(id).map(|&kb| [ka, kb]))
-                    .collect();
-                if pairs.len() >= options.min_pair_correspondences {
-                    pairs.sort_unstable();
-                    correspondences.insert((views[a].image_id, views[b].image_id), pairs);
-                }
-            }
-        }
+        let correspondences = pair_correspondences(options, &views, &keypoint_of);
 
         let aerial_image_ids = (1..=n_aerial as u32).collect();
         let ground_image_ids = (n_aerial as u32 + 1..=(n_aerial + n_ground) as u32).collect();
