@@ -6,11 +6,10 @@
 //! database or model without a GT camera are named on stderr and skipped (exit 1).
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context};
-use rusqlite::OpenFlags;
+use anyhow::Context;
 
 use super::Outcome;
-use crate::colmap::database::{Database, OpenOptions};
+use crate::colmap::database::Database;
 use crate::colmap::model::ply::read_ply;
 use crate::colmap::model::read_model;
 use crate::eval::cloud::cloud_to_cloud;
@@ -147,19 +146,9 @@ fn load_gt(path: &Path) -> anyhow::Result<GroundTruth> {
     read_ground_truth(path).with_context(|| format!("reading ground truth {}", path.display()))
 }
 
-// MERGE: the database opening is unified with Database::open_read_only (its error
-// messages differ from these).
+/// The database, only read (errors name the file).
 fn open_read_only(path: &Path) -> anyhow::Result<Database> {
-    if !path.is_file() {
-        bail!("database {} does not exist", path.display());
-    }
-    let conn = rusqlite::Connection::open_with_flags(
-        path,
-        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
-    )
-    .with_context(|| format!("opening database {} read-only", path.display()))?;
-    Database::from_connection(conn, path, &OpenOptions::default())
-        .with_context(|| format!("reading database {}", path.display()))
+    Ok(Database::open_read_only(path)?)
 }
 
 fn run_pairs(args: PairsArgs) -> anyhow::Result<Outcome> {

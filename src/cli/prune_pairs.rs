@@ -10,7 +10,6 @@ use clap::Args;
 
 use super::Outcome;
 // The demo reads model folders through this path.
-pub use crate::refine::prune::model_folders;
 use crate::refine::prune::{prune, PruneOptions};
 
 const EXAMPLES: &str = "\

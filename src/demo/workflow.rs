@@ -11,6 +11,7 @@ use super::{error_chain, io_error, DemoError};
 use crate::colmap::database::{CameraRecord, Database, ImageRecord};
 use crate::colmap::model::read_model;
 use crate::colmap::CameraModel;
+use crate::refine::prune::model_folders;
 use crate::synthetic::render::RenderScene;
 
 /// What the demo writes into the workspace (all of it replaced by --overwrite).
@@ -344,12 +345,6 @@ pub fn create_cameras(db_path: &Path, scene: &RenderScene) -> Result<(), DemoErr
     }
     writer.commit()?;
     Ok(())
-}
-
-/// The model folders at `path`.
-fn model_folders(path: &Path) -> Vec<PathBuf> {
-    // MERGE: model_folders moves to crate::refine::prune.
-    crate::cli::prune_pairs::model_folders(path)
 }
 
 /// Counts the mapper's models and evaluates the one with most registered images.
