@@ -23,6 +23,7 @@ use std::sync::OnceLock;
 
 use tiepoint::gpu::{self, GpuBackbone, GpuContext, GpuFineHead};
 use tiepoint::matcher::coarse::{self, CoarseMatch, CoarseOptions};
+use tiepoint::matcher::device::Device;
 use tiepoint::matcher::fine::{decode_offset, FineOptions};
 use tiepoint::matcher::network::{StateDict, XFeat, DESC_DIM};
 use tiepoint::matcher::preprocess::GrayImage32;
@@ -356,16 +357,16 @@ fn gpu_fine_logits_and_offsets_match_cpu() {
 
 #[test]
 fn device_choice_parses_gpu_takes_the_adapter_and_auto_only_a_hardware_one() {
-    assert_eq!("CPU".parse::<gpu::Device>(), Ok(gpu::Device::Cpu));
-    assert_eq!("auto".parse::<gpu::Device>(), Ok(gpu::Device::Auto));
-    assert!("tpu".parse::<gpu::Device>().is_err());
+    assert_eq!("CPU".parse::<Device>(), Ok(Device::Cpu));
+    assert_eq!("auto".parse::<Device>(), Ok(Device::Auto));
+    assert!("tpu".parse::<Device>().is_err());
     let software = ctx().adapter().is_software();
     // `gpu` takes any adapter, software ones too.
-    let (backend, note) = gpu::select(gpu::Device::Gpu).expect("select gpu");
+    let (backend, note) = gpu::select(Device::Gpu).expect("select gpu");
     assert!(matches!(backend, gpu::Backend::Gpu(_)) && note.is_none());
     // `auto` takes a hardware adapter; beside a software one only, it runs the CPU
     // path and names the adapter it passed over.
-    let (backend, note) = gpu::select(gpu::Device::Auto).expect("select auto");
+    let (backend, note) = gpu::select(Device::Auto).expect("select auto");
     if software {
         assert!(
             matches!(backend, gpu::Backend::Cpu),
@@ -385,7 +386,7 @@ fn device_choice_parses_gpu_takes_the_adapter_and_auto_only_a_hardware_one() {
     }
     eprintln!("auto resolved to {}", backend.describe());
     assert!(matches!(
-        gpu::select(gpu::Device::Cpu).expect("cpu"),
+        gpu::select(Device::Cpu).expect("cpu"),
         (gpu::Backend::Cpu, None)
     ));
 }

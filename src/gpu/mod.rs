@@ -13,7 +13,7 @@
 //!   the CPU.
 //! - [`fine`]: the fine head's MLP as tiled matrix products.
 //!
-//! [`Device`] is the user's choice (`cpu`, `gpu`, `auto`); [`select`] resolves it to a
+//! [`Device`] (`matcher::device`) is the user's choice (`cpu`, `gpu`, `auto`); [`select`] resolves it to a
 //! [`Backend`]: `gpu` fails when no adapter exists, `auto` falls back to the CPU and says
 //! so. `auto` takes a hardware adapter only: a software one (Mesa's lavapipe, wgpu's
 //! device type `Cpu`) runs on the same CPU cores as the CPU path, slower, so `auto`
@@ -35,8 +35,9 @@ pub use conv::{GpuBackbone, GpuDescriptors};
 pub use fine::GpuFineHead;
 
 use crate::matcher::coarse::{CoarseError, CoarseMatch, CoarseOptions};
-use crate::matcher::network::{StateDict, WeightsError, DESC_DIM};
 use crate::matcher::compute::{ComputeError, MatchCompute};
+use crate::matcher::device::Device;
+use crate::matcher::network::{StateDict, WeightsError, DESC_DIM};
 use crate::matcher::preprocess::GrayImage32;
 
 #[derive(Debug, thiserror::Error)]
@@ -69,40 +70,6 @@ pub enum GpuError {
     Weights(#[from] WeightsError),
     #[error(transparent)]
     Coarse(#[from] CoarseError),
-}
-
-/// Where the matcher runs, as the user asks for it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
-pub enum Device {
-    Cpu,
-    Gpu,
-    /// The GPU when an adapter exists, else the CPU.
-    #[default]
-    Auto,
-}
-
-impl std::str::FromStr for Device {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Device, String> {
-        match s.to_ascii_lowercase().as_str() {
-            "cpu" => Ok(Device::Cpu),
-            "gpu" => Ok(Device::Gpu),
-            "auto" => Ok(Device::Auto),
-            other => Err(format!(
-                "unknown device {other:?}: expected cpu, gpu or auto"
-            )),
-        }
-    }
-}
-
-impl std::fmt::Display for Device {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Device::Cpu => "cpu",
-            Device::Gpu => "gpu",
-            Device::Auto => "auto",
-        })
-    }
 }
 
 /// The resolved backend.

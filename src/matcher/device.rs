@@ -26,6 +26,30 @@ pub enum Device {
     Auto,
 }
 
+impl std::str::FromStr for Device {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Device, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "cpu" => Ok(Device::Cpu),
+            "gpu" => Ok(Device::Gpu),
+            "auto" => Ok(Device::Auto),
+            other => Err(format!(
+                "unknown device {other:?}: expected cpu, gpu or auto"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Device {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Device::Cpu => "cpu",
+            Device::Gpu => "gpu",
+            Device::Auto => "auto",
+        })
+    }
+}
+
 /// Why a device could not be opened.
 #[derive(Debug, Error)]
 pub enum DeviceError {
@@ -37,7 +61,7 @@ pub enum DeviceError {
     #[cfg(feature = "gpu")]
     #[error("--device {wanted}")]
     Select {
-        wanted: crate::gpu::Device,
+        wanted: Device,
         #[source]
         source: crate::gpu::GpuError,
     },
@@ -85,13 +109,10 @@ fn cpu(net: XFeat) -> Compute {
 fn resolve(device: Device, net: XFeat, weights: &StateDict) -> Result<Compute, DeviceError> {
     use crate::gpu::{select, Backend, GpuMatcher};
 
-    let wanted = match device {
-        Device::Cpu => crate::gpu::Device::Cpu,
-        Device::Gpu => crate::gpu::Device::Gpu,
-        Device::Auto => crate::gpu::Device::Auto,
-    };
-    let (backend, note) =
-        select(wanted).map_err(|source| DeviceError::Select { wanted, source })?;
+    let (backend, note) = select(device).map_err(|source| DeviceError::Select {
+        wanted: device,
+        source,
+    })?;
     if let Some(note) = note {
         eprintln!("{note}");
     }
