@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 
-use super::Outcome;
+use super::{Format, Outcome};
 use crate::colmap::database::Database;
 use crate::colmap::model::ply::read_ply;
 use crate::colmap::model::read_model;
@@ -20,14 +20,6 @@ use crate::eval::output::{
     cloud_json, cloud_text, model_json, model_text, pairs_json, pairs_text, PairsInput,
 };
 use crate::eval::points::model_points;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum EvalFormat {
-    /// Human-readable lines.
-    Text,
-    /// One JSON object (keys in `--help`).
-    Json,
-}
 
 /// Metrics against ground truth.
 #[derive(Debug, clap::Args)]
@@ -82,7 +74,7 @@ pub struct PairsArgs {
     #[arg(long)]
     pub raw: bool,
     #[arg(long, value_enum, default_value = "text")]
-    pub format: EvalFormat,
+    pub format: Format,
 }
 
 /// A model against GT cameras.
@@ -106,7 +98,7 @@ pub struct ModelArgs {
     #[arg(long = "gt_path", visible_alias = "gt-path", help = GT_HELP)]
     pub gt_path: PathBuf,
     #[arg(long, value_enum, default_value = "text")]
-    pub format: EvalFormat,
+    pub format: Format,
 }
 
 /// Cloud-to-cloud distance.
@@ -131,7 +123,7 @@ pub struct CloudArgs {
     #[arg(long = "gt_path", visible_alias = "gt-path")]
     pub gt_path: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "text")]
-    pub format: EvalFormat,
+    pub format: Format,
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<Outcome> {
@@ -172,8 +164,8 @@ fn run_pairs(args: PairsArgs) -> anyhow::Result<Outcome> {
         skipped: &skipped,
     };
     match args.format {
-        EvalFormat::Json => println!("{}", pairs_json(&report, &input)),
-        EvalFormat::Text => print!("{}", pairs_text(&report, &input)),
+        Format::Json => println!("{}", pairs_json(&report, &input)),
+        Format::Text => print!("{}", pairs_text(&report, &input)),
     }
     Ok(Outcome::partial_if(!skipped.is_empty()))
 }
@@ -189,11 +181,11 @@ fn run_model(args: ModelArgs) -> anyhow::Result<Outcome> {
         eprintln!("skipped: model image {name} has no GT camera");
     }
     match args.format {
-        EvalFormat::Json => println!(
+        Format::Json => println!(
             "{}",
             model_json(&report, &args.input_path, &args.gt_path, &gt)?
         ),
-        EvalFormat::Text => print!("{}", model_text(&report)),
+        Format::Text => print!("{}", model_text(&report)),
     }
     Ok(Outcome::partial_if(!report.without_gt.is_empty()))
 }
@@ -216,11 +208,11 @@ fn run_cloud(args: CloudArgs) -> anyhow::Result<Outcome> {
         .with_context(|| format!("distances from {input} to {reference_path}"))?;
     let aligned = args.gt_path.is_some();
     match args.format {
-        EvalFormat::Json => println!(
+        Format::Json => println!(
             "{}",
             cloud_json(&d, &args.input_path, &args.reference_path, aligned)?
         ),
-        EvalFormat::Text => print!("{}", cloud_text(&d, aligned)),
+        Format::Text => print!("{}", cloud_text(&d, aligned)),
     }
     Ok(Outcome::Done)
 }

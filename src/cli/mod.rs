@@ -36,6 +36,15 @@ impl Outcome {
     }
 }
 
+/// `--format` of the commands that report: text or JSON.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Human-readable lines (`model_stats`: in `colmap model_analyzer`'s wording).
+    Text,
+    /// One JSON object (keys in the command's `--help`).
+    Json,
+}
+
 const EXAMPLES: &str = "\
 Examples:
   tiepoint match --database_path db.db --image_path images/

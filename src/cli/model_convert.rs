@@ -22,14 +22,6 @@ pub enum OutputType {
     Ply,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PlyCoordinates {
-    /// 32-bit float x, y, z.
-    Float,
-    /// 64-bit double x, y, z.
-    Double,
-}
-
 /// Convert a COLMAP sparse model between BIN and TXT, or export its points as PLY.
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
@@ -66,7 +58,7 @@ pub struct ModelConvertArgs {
         value_enum,
         default_value = "float"
     )]
-    pub ply_coordinates: PlyCoordinates,
+    pub ply_coordinates: PlyPrecision,
 }
 
 pub fn run(args: ModelConvertArgs) -> anyhow::Result<Outcome> {
@@ -84,10 +76,7 @@ pub fn run(args: ModelConvertArgs) -> anyhow::Result<Outcome> {
                 .with_context(|| format!("writing the model to {}", out.display()))?;
         }
         OutputType::Ply => {
-            let precision = match args.ply_coordinates {
-                PlyCoordinates::Float => PlyPrecision::F32,
-                PlyCoordinates::Double => PlyPrecision::F64,
-            };
+            let precision = args.ply_coordinates;
             let cloud = PointCloud::from_reconstruction(&rec);
             let is_file = out
                 .extension()

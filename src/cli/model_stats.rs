@@ -4,17 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use super::Outcome;
+use super::{Format, Outcome};
 use crate::colmap::model::read_model;
 use crate::colmap::stats::ModelStats;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum StatsFormat {
-    /// Lines in `colmap model_analyzer`'s wording.
-    Text,
-    /// One JSON object (keys below).
-    Json,
-}
 
 /// Statistics of a COLMAP sparse model (BIN or TXT, detected).
 #[derive(Debug, clap::Args)]
@@ -40,7 +32,7 @@ pub struct ModelStatsArgs {
     pub input_path: PathBuf,
     /// Output format.
     #[arg(long, value_enum, default_value = "text")]
-    pub format: StatsFormat,
+    pub format: Format,
 }
 
 pub fn run(args: ModelStatsArgs) -> anyhow::Result<Outcome> {
@@ -48,8 +40,8 @@ pub fn run(args: ModelStatsArgs) -> anyhow::Result<Outcome> {
         .with_context(|| format!("reading the model in {}", args.input_path.display()))?;
     let stats = ModelStats::compute(&rec);
     match args.format {
-        StatsFormat::Text => print!("{}", stats.to_text()),
-        StatsFormat::Json => println!("{}", serde_json::to_string(&stats)?),
+        Format::Text => print!("{}", stats.to_text()),
+        Format::Json => println!("{}", serde_json::to_string(&stats)?),
     }
     Ok(Outcome::Done)
 }

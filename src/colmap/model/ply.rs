@@ -14,11 +14,13 @@ use crate::colmap::Reconstruction;
 use crate::util::fs::write_file_atomically;
 
 /// Precision of the vertex coordinates written.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum PlyPrecision {
-    /// `property float x` (MeshLab's and COLMAP's choice).
+    /// 32-bit float x, y, z (`property float x`, MeshLab's and COLMAP's choice).
+    #[value(name = "float")]
     F32,
-    /// `property double x`.
+    /// 64-bit double x, y, z (`property double x`).
+    #[value(name = "double")]
     F64,
 }
 
