@@ -1,6 +1,6 @@
 //! `tiepoint demo`: the aerial-ground comparison in one command, as a list of steps
-//! over [`crate::demo`] (the workflow and its decisions) and [`crate::report`] (the
-//! pictures and the report). Progress goes to stderr, one line per step; the table to
+//! over [`crate::demo`] (the workflow and its decisions, the pictures and the
+//! report). Progress goes to stderr, one line per step; the table to
 //! stdout.
 use std::path::PathBuf;
 use std::time::Instant;
@@ -9,12 +9,12 @@ use anyhow::Context;
 
 use super::Outcome;
 use crate::demo::evaluate::Truth;
+use crate::demo::figures::{draw_matches, draw_top_view, DrawnPair};
+use crate::demo::report::{aerial_ground_line, comparison_table, DemoReport};
 use crate::demo::workflow::{
     check_colmap, create_cameras, create_method_dir, prepare_workspace, run_refine, run_sift,
     run_tiepoint, MethodRun, Tools, Workspace,
 };
-use crate::report::demo_figures::{draw_matches, draw_top_view, DrawnPair};
-use crate::report::demo_report::{aerial_ground_line, comparison_table, DemoReport};
 use crate::synthetic::export::write_rendered_scene;
 use crate::synthetic::render::{RenderOptions, RenderScene};
 

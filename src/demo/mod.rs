@@ -20,7 +20,7 @@
 //! 4. both methods' largest models evaluated against the ground truth ([`evaluate`]:
 //!    camera centres aligned by a similarity, position and rotation errors,
 //!    cloud-to-cloud distance to `gt_surface.ply`); the pictures and the report are
-//!    drawn by [`crate::report`].
+//!    drawn by [`figures`] and [`report`] on [`crate::report::raster`].
 //!
 //! Decisions (the measurements behind each: see
 //! `docs/decisions/300-demo-three-mapper-passes.md`):
@@ -55,6 +55,8 @@ use crate::eval::gt::GtError;
 use crate::eval::model::ModelEvalError;
 
 pub mod evaluate;
+pub mod figures;
+pub mod report;
 pub mod workflow;
 
 /// What can go wrong in the demo's workflow.

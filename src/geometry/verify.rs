@@ -1,5 +1,5 @@
 //! Geometric verification of one image pair, as the database writer
-//! ([`crate::tracks::writer`]) runs it on every pair it writes.
+//! (`tracks::writer`) runs it on every pair it writes.
 //!
 //! Decided:
 //! - Seven-point RANSAC on the fundamental matrix with the Sampson distance at 1.0 px

@@ -5,11 +5,11 @@ use std::path::Path;
 
 use nalgebra::Vector3;
 
-use super::raster::{Canvas, Color, RasterError};
+use super::workflow::MethodRun;
 use crate::colmap::database::{Database, DatabaseError};
-use crate::demo::workflow::MethodRun;
 use crate::eval::rendered_matches::{gt_correct, pair_matches, GT_MATCH_TOLERANCE_PX};
 use crate::geometry::rigid3::Rigid3;
+use crate::report::raster::{Canvas, Color, RasterError};
 use crate::synthetic::render::RenderScene;
 
 /// What can go wrong drawing a picture.

@@ -1,9 +1,9 @@
 //! The demo's comparison table (Markdown, also printed) and `report.md`.
 use std::path::Path;
 
-use super::demo_figures::DrawnPair;
-use crate::demo::evaluate::{registered_split, Evaluated};
-use crate::demo::workflow::{
+use super::evaluate::{registered_split, Evaluated};
+use super::figures::DrawnPair;
+use super::workflow::{
     options_text, MethodRun, REVERIFIED_PASS_OPTIONS, REVERIFY_MAX_ERROR, STRONG_PASS_OPTIONS,
     TIEPOINT_MAPPER_OPTIONS,
 };
