@@ -14,6 +14,7 @@ use std::sync::Arc;
 
 use super::Outcome;
 use crate::colmap::model::ModelFormat;
+use crate::image::PatchMatchOptions;
 use crate::refine::ba::LossFunction;
 use crate::refine::job::{run_refine_job, IntrinsicsMode, RefineJobOptions};
 use crate::refine::track::{PatchRefineOptions, ReferenceRule};
@@ -205,13 +206,15 @@ impl RefineArgs {
         };
         let track_refinement = match self.track_refinement {
             TrackRefinementArg::Patch => Some(PatchRefineOptions {
-                half_window: self.patch_half_window,
-                search_radius_px: self.patch_search_radius,
-                max_move_px: self.patch_search_radius as f64,
-                min_correlation: self.patch_min_correlation,
+                patch: PatchMatchOptions {
+                    half_window: self.patch_half_window,
+                    search_radius_px: self.patch_search_radius,
+                    max_move_px: self.patch_search_radius as f64,
+                    min_correlation: self.patch_min_correlation,
+                    ..PatchMatchOptions::default()
+                },
                 reference: self.patch_reference,
                 max_cached_images: self.patch_cached_images,
-                ..PatchRefineOptions::default()
             }),
             TrackRefinementArg::None => None,
         };

@@ -70,20 +70,10 @@ pub enum ReferenceRule {
 /// Options of [`PatchTrackRefinement`]; each field says its default.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PatchRefineOptions {
-    /// Template half size in target pixels (window `2h+1`). Default: 7.
-    pub half_window: usize,
-    /// Integer search radius around the current observation, pixels. Default: 5
-    /// (the matcher is good to 2–3 px of a 3072-px original; see
-    /// docs/decisions/202-track-refinement-passes-and-radius.md).
-    pub search_radius_px: usize,
-    /// Largest accepted move, pixels. Default: 5.0.
-    pub max_move_px: f64,
-    /// Smallest accepted final zero-normalised correlation. Default: 0.85.
-    pub min_correlation: f64,
-    /// Smallest template standard deviation, grey levels (0–255). Default: 3.0.
-    pub min_texture_std: f64,
-    /// Smallest ratio of the template structure tensor's eigenvalues. Default: 0.05.
-    pub min_isotropy: f64,
+    /// The patch matcher's window, search and acceptance tests (its defaults: a
+    /// 15-px window, a 5-px search radius, the matcher is good to 2–3 px of a
+    /// 3072-px original; see docs/decisions/202-track-refinement-passes-and-radius.md).
+    pub patch: PatchMatchOptions,
     /// Reference rule. Default: [`ReferenceRule::FinestScale`].
     pub reference: ReferenceRule,
     /// Decoded images kept at once (at least 2). Default: 16.
@@ -93,12 +83,7 @@ pub struct PatchRefineOptions {
 impl Default for PatchRefineOptions {
     fn default() -> Self {
         Self {
-            half_window: 7,
-            search_radius_px: 5,
-            max_move_px: 5.0,
-            min_correlation: 0.85,
-            min_texture_std: 3.0,
-            min_isotropy: 0.05,
+            patch: PatchMatchOptions::default(),
             reference: ReferenceRule::FinestScale,
             max_cached_images: 16,
         }
@@ -399,38 +384,27 @@ fn decode(
 }
 
 impl PatchRefineOptions {
-    /// The patch matcher's part of the options.
-    pub fn patch_match(&self) -> PatchMatchOptions {
-        PatchMatchOptions {
-            half_window: self.half_window,
-            search_radius_px: self.search_radius_px,
-            max_move_px: self.max_move_px,
-            min_correlation: self.min_correlation,
-            min_texture_std: self.min_texture_std,
-            min_isotropy: self.min_isotropy,
-        }
-    }
-
     /// Checks the options (as COLMAP's `Options::Check`); the error names the first
     /// option out of range.
     pub fn check(&self) -> Result<(), TrackRefineError> {
         let invalid = |name: &'static str, value: String| {
             Err(TrackRefineError::InvalidOption { name, value })
         };
-        if self.half_window < 2 {
-            return invalid("half_window", self.half_window.to_string());
+        let patch = &self.patch;
+        if patch.half_window < 2 {
+            return invalid("half_window", patch.half_window.to_string());
         }
-        if self.search_radius_px < 1 {
-            return invalid("search_radius_px", self.search_radius_px.to_string());
+        if patch.search_radius_px < 1 {
+            return invalid("search_radius_px", patch.search_radius_px.to_string());
         }
         if self.max_cached_images < 2 {
             return invalid("max_cached_images", self.max_cached_images.to_string());
         }
-        if !(self.max_move_px > 0.0) {
-            return invalid("max_move_px", self.max_move_px.to_string());
+        if !(patch.max_move_px > 0.0) {
+            return invalid("max_move_px", patch.max_move_px.to_string());
         }
-        if !(self.min_correlation > -1.0 && self.min_correlation <= 1.0) {
-            return invalid("min_correlation", self.min_correlation.to_string());
+        if !(patch.min_correlation > -1.0 && patch.min_correlation <= 1.0) {
+            return invalid("min_correlation", patch.min_correlation.to_string());
         }
         Ok(())
     }
@@ -479,7 +453,7 @@ fn match_all(
     start: &Instant,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<(TrackElement, PatchOutcome)>, TrackRefineError> {
-    let patch_options = options.patch_match();
+    let patch_options = &options.patch;
     let mut cache = ImageCache {
         rec,
         image_path,
@@ -503,7 +477,7 @@ fn match_all(
                         &target,
                         item.target_xy,
                         &item.ref_from_target,
-                        &patch_options,
+                        patch_options,
                     )
                 };
                 (item.target, outcome)
