@@ -17,6 +17,7 @@
 //!   epipolar distance in normalised coordinates, with the GT essential matrix, is
 //!   below 5e-4. Reported both over all correspondences (`matching_accuracy`) and as
 //!   the mean of per-pair precisions over pairs with correspondences.
+use crate::util::options::{require, InvalidOption};
 use nalgebra::Vector2;
 
 use super::gt::GtCamera;
@@ -46,6 +47,36 @@ pub struct PairEvalOptions {
     pub seed: u64,
 }
 
+impl PairEvalOptions {
+    /// Checks the options (as COLMAP's `Options::Check`).
+    pub fn check(&self) -> Result<(), InvalidOption> {
+        require(
+            self.ransac_threshold_px > 0.0,
+            "ransac_threshold_px",
+            self.ransac_threshold_px,
+            "positive",
+        )?;
+        require(
+            self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0,
+            "ransac_confidence",
+            self.ransac_confidence,
+            "in (0, 1)",
+        )?;
+        require(
+            self.ransac_max_iterations >= 1,
+            "ransac_max_iterations",
+            self.ransac_max_iterations,
+            "at least 1",
+        )?;
+        require(
+            self.epipolar_threshold > 0.0,
+            "epipolar_threshold",
+            self.epipolar_threshold,
+            "positive",
+        )
+    }
+}
+
 impl Default for PairEvalOptions {
     fn default() -> Self {
         Self {
@@ -60,6 +91,8 @@ impl Default for PairEvalOptions {
 
 #[derive(Debug, thiserror::Error)]
 pub enum PairEvalError {
+    #[error(transparent)]
+    Options(#[from] InvalidOption),
     #[error("pair {name1} / {name2}: estimating the relative pose")]
     Estimation {
         name1: String,
@@ -152,6 +185,7 @@ pub fn evaluate_pair(
     pixels2: &[Vector2<f64>],
     options: &PairEvalOptions,
 ) -> Result<PairPoseResult, PairEvalError> {
+    options.check()?;
     let names = || (gt1.name.clone(), gt2.name.clone());
     let normalize_all = |gt: &GtCamera, pixels: &[Vector2<f64>]| -> Result<Vec<_>, PairEvalError> {
         pixels

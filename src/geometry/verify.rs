@@ -13,6 +13,7 @@
 //!   A pair where no model was found gets config 1 DEGENERATE without inliers.
 //! - Sampling is seeded per pair (`seed ^ pair_id`), so the result does not depend
 //!   on the order pairs are verified in.
+use crate::util::options::{require, InvalidOption};
 use std::collections::BTreeMap;
 
 use nalgebra::{Matrix3, Vector2};
@@ -39,6 +40,30 @@ pub struct VerifyOptions {
     pub calibrated: bool,
     /// Seed of the samplers (each pair's is `seed ^ pair_id`).
     pub seed: u64,
+}
+
+impl VerifyOptions {
+    /// Checks the options (as COLMAP's `Options::Check`).
+    pub fn check(&self) -> Result<(), InvalidOption> {
+        require(
+            self.max_error_px > 0.0,
+            "max_error_px",
+            self.max_error_px,
+            "positive",
+        )?;
+        require(
+            self.confidence > 0.0 && self.confidence < 1.0,
+            "confidence",
+            self.confidence,
+            "in (0, 1)",
+        )?;
+        require(
+            self.max_iterations >= 1,
+            "max_iterations",
+            self.max_iterations,
+            "at least 1",
+        )
+    }
 }
 
 impl Default for VerifyOptions {

@@ -18,6 +18,7 @@
 //!   search window, Lucas–Kanade must converge, the final correlation must reach
 //!   `min_correlation` and the move must stay within `max_move_px`. Otherwise the point
 //!   is kept where it is ([`PatchOutcome`] says why).
+use crate::util::options::{require, InvalidOption};
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 
 use super::GrayImage;
@@ -51,6 +52,48 @@ impl Default for PatchMatchOptions {
             min_texture_std: 3.0,
             min_isotropy: 0.05,
         }
+    }
+}
+
+impl PatchMatchOptions {
+    /// Checks the options (as COLMAP's `Options::Check`).
+    pub fn check(&self) -> Result<(), InvalidOption> {
+        require(
+            self.half_window >= 2,
+            "half_window",
+            self.half_window,
+            "at least 2",
+        )?;
+        require(
+            self.search_radius_px >= 1,
+            "search_radius_px",
+            self.search_radius_px,
+            "at least 1",
+        )?;
+        require(
+            self.max_move_px > 0.0,
+            "max_move_px",
+            self.max_move_px,
+            "positive",
+        )?;
+        require(
+            self.min_correlation > -1.0 && self.min_correlation <= 1.0,
+            "min_correlation",
+            self.min_correlation,
+            "in (-1, 1]",
+        )?;
+        require(
+            self.min_texture_std >= 0.0,
+            "min_texture_std",
+            self.min_texture_std,
+            "at least 0",
+        )?;
+        require(
+            (0.0..=1.0).contains(&self.min_isotropy),
+            "min_isotropy",
+            self.min_isotropy,
+            "in [0, 1]",
+        )
     }
 }
 

@@ -37,6 +37,7 @@ use thiserror::Error;
 use crate::colmap::camera_models::CameraModelError;
 use crate::colmap::database::{CameraRecord, Database, DatabaseError, ImageRecord};
 use crate::colmap::CameraModel;
+use crate::image::GrayImage;
 use crate::matcher::device::{self, Device, DeviceError};
 use crate::matcher::error::PipelineError;
 use crate::matcher::features::{Extractor, ImageSource};
@@ -51,7 +52,6 @@ use crate::matcher::subpixel::{
     refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions, SubpixelStats,
 };
 use crate::matcher::weights_path::{resolve_weights, WeightsPathError};
-use crate::image::GrayImage;
 use crate::tracks::encoding::EncodingError;
 use crate::tracks::writer::{write_raw_matches, WriterError};
 use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
@@ -153,6 +153,8 @@ pub enum MatchJobError {
         expected: &'static str,
     },
     #[error(transparent)]
+    Options(#[from] crate::util::options::InvalidOption),
+    #[error(transparent)]
     WeightsPath(#[from] WeightsPathError),
     #[error("loading the XFeat weights {}", path.display())]
     LoadWeights {
@@ -234,6 +236,9 @@ impl MatchJobOptions {
                 value: self.rotation_accept_fraction.to_string(),
                 expected: "a number at least 0",
             });
+        }
+        if let Some(subpixel) = self.subpixel_options() {
+            subpixel.check()?;
         }
         Ok(())
     }

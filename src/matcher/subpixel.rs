@@ -32,6 +32,7 @@
 //! The stage lets more matches pass the 1.0-px fundamental-matrix RANSAC and raises
 //! pair pose AUC, at about 1.5 s per pair at 1024 px (see
 //! docs/decisions/201-subpixel-stage.md).
+use crate::util::options::{require, InvalidOption};
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -61,6 +62,36 @@ impl Default for SubpixelOptions {
             min_neighbours: 6,
             min_correlation: 0.8,
         }
+    }
+}
+
+impl SubpixelOptions {
+    /// Checks the options (as COLMAP's `Options::Check`).
+    pub fn check(&self) -> Result<(), InvalidOption> {
+        require(
+            self.half_window >= 2,
+            "subpixel half_window",
+            self.half_window,
+            "at least 2",
+        )?;
+        require(
+            self.neighbour_radius_cells > 0.0,
+            "subpixel neighbour_radius_cells",
+            self.neighbour_radius_cells,
+            "positive",
+        )?;
+        require(
+            self.min_neighbours >= 3,
+            "subpixel min_neighbours",
+            self.min_neighbours,
+            "at least 3 (an affine fit)",
+        )?;
+        require(
+            self.min_correlation > -1.0 && self.min_correlation <= 1.0,
+            "subpixel min_correlation",
+            self.min_correlation,
+            "in (-1, 1]",
+        )
     }
 }
 

@@ -390,21 +390,14 @@ impl PatchRefineOptions {
         let invalid = |name: &'static str, value: String| {
             Err(TrackRefineError::InvalidOption { name, value })
         };
-        let patch = &self.patch;
-        if patch.half_window < 2 {
-            return invalid("half_window", patch.half_window.to_string());
-        }
-        if patch.search_radius_px < 1 {
-            return invalid("search_radius_px", patch.search_radius_px.to_string());
-        }
+        self.patch
+            .check()
+            .map_err(|e| TrackRefineError::InvalidOption {
+                name: e.name,
+                value: e.value,
+            })?;
         if self.max_cached_images < 2 {
             return invalid("max_cached_images", self.max_cached_images.to_string());
-        }
-        if !(patch.max_move_px > 0.0) {
-            return invalid("max_move_px", patch.max_move_px.to_string());
-        }
-        if !(patch.min_correlation > -1.0 && patch.min_correlation <= 1.0) {
-            return invalid("min_correlation", patch.min_correlation.to_string());
         }
         Ok(())
     }

@@ -73,6 +73,8 @@ pub struct WriteSummary {
 pub enum WriterError {
     #[error(transparent)]
     Database(#[from] DatabaseError),
+    #[error("verification: {0}")]
+    Options(#[from] crate::util::options::InvalidOption),
     #[error("{}: image {image_id} is not in the images table (tiepoint writes keypoints only for images the database has)", path.display())]
     UnknownImage { path: PathBuf, image_id: u32 },
     #[error("{}: image {image_id}'s camera {camera_id} is {camera:?} px but its matches were made on a {matches:?} px image", path.display())]
@@ -139,6 +141,9 @@ fn write_pairs(
     verify: Option<&VerifyOptions>,
     overwrite: bool,
 ) -> Result<WriteSummary, WriterError> {
+    if let Some(options) = verify {
+        options.check()?;
+    }
     let calibrated = verify.is_some_and(|o| o.calibrated);
     let path = db.path().to_path_buf();
     check_indices(tracked)?;

@@ -3,4 +3,5 @@ pub mod fs;
 pub mod hash;
 pub mod image_files;
 pub mod lru;
+pub mod options;
 pub mod rng;
