@@ -49,24 +49,11 @@ impl GrayImage32 {
         })
     }
 
-    /// XFeat's grayscale of a decoded image (mean of the [0, 1] RGB channels).
+    /// XFeat's grayscale of a decoded image (mean of the [0, 1] RGB channels,
+    /// [`crate::image::unit_gray`], the one conversion of both stages).
     pub fn from_dynamic(img: &image::DynamicImage) -> GrayImage32 {
         let (width, height) = (img.width(), img.height());
-        let data = match img {
-            image::DynamicImage::ImageLuma8(g) => {
-                g.as_raw().iter().map(|v| *v as f32 / 255.0).collect()
-            }
-            image::DynamicImage::ImageLuma16(g) => {
-                g.as_raw().iter().map(|v| *v as f32 / 65535.0).collect()
-            }
-            _ => {
-                let rgb = img.to_rgb32f();
-                rgb.as_raw()
-                    .chunks_exact(3)
-                    .map(|p| (p[0] + p[1] + p[2]) / 3.0)
-                    .collect()
-            }
-        };
+        let data = crate::image::unit_gray(img);
         GrayImage32 {
             width,
             height,

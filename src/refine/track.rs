@@ -18,7 +18,8 @@
 //!   (correlation search, then Lucas–Kanade; texture, isotropy, convergence,
 //!   correlation and move checks). A rejected observation is kept where it is;
 //!   windows that leave either image are skipped.
-//! - **Memory**: images are decoded to 8-bit luminance ([`GrayImage::open`]) and kept
+//! - **Memory**: images are decoded to 8-bit grey ([`GrayImage::open`], the image
+//!   layer's one conversion, as the matcher's sub-pixel stage sees them) and kept
 //!   in a least-recently-used cache ([`crate::util::lru::Lru`]) of at most
 //!   `max_cached_images`; work is grouped by (target, reference) image pairs and the
 //!   observations of one pair are refined in parallel (rayon).
