@@ -138,14 +138,9 @@ fn load_gt(path: &Path) -> anyhow::Result<GroundTruth> {
     read_ground_truth(path).with_context(|| format!("reading ground truth {}", path.display()))
 }
 
-/// The database, only read (errors name the file).
-fn open_read_only(path: &Path) -> anyhow::Result<Database> {
-    Ok(Database::open_read_only(path)?)
-}
-
 fn run_pairs(args: PairsArgs) -> anyhow::Result<Outcome> {
     let gt = load_gt(&args.gt_path)?;
-    let db = open_read_only(&args.database_path)?;
+    let db = Database::open_read_only(&args.database_path)?;
     let images = images_with_gt(&db, &gt)?;
     for image in &images.without_gt {
         eprintln!(
