@@ -17,7 +17,6 @@
 //!   epipolar distance in normalised coordinates, with the GT essential matrix, is
 //!   below 5e-4. Reported both over all correspondences (`matching_accuracy`) and as
 //!   the mean of per-pair precisions over pairs with correspondences.
-use crate::util::options::{require, InvalidOption};
 use nalgebra::Vector2;
 
 use super::gt::GtCamera;
@@ -27,6 +26,7 @@ use crate::geometry::two_view::{
     symmetric_epipolar_distance_sq, RansacOptions, TwoViewError,
 };
 use crate::geometry::Rigid3;
+use crate::util::options::{require, InvalidOption};
 
 /// The error a failed pair counts, degrees.
 pub const FAILED_POSE_ERROR_DEG: f64 = 180.0;

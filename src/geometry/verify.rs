@@ -13,7 +13,6 @@
 //!   A pair where no model was found gets config 1 DEGENERATE without inliers.
 //! - Sampling is seeded per pair (`seed ^ pair_id`), so the result does not depend
 //!   on the order pairs are verified in.
-use crate::util::options::{require, InvalidOption};
 use std::collections::BTreeMap;
 
 use nalgebra::{Matrix3, Vector2};
@@ -26,6 +25,7 @@ use crate::colmap::database::{
     image_ids_to_pair_id, Mat3, RelativePose, TwoViewConfig, TwoViewGeometry,
 };
 use crate::colmap::CameraModel;
+use crate::util::options::{require, InvalidOption};
 
 /// Options of the geometric verification.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -18,10 +18,10 @@
 //!   search window, Lucas–Kanade must converge, the final correlation must reach
 //!   `min_correlation` and the move must stay within `max_move_px`. Otherwise the point
 //!   is kept where it is ([`PatchOutcome`] says why).
-use crate::util::options::{require, InvalidOption};
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 
 use super::GrayImage;
+use crate::util::options::{require, InvalidOption};
 
 /// Options of [`refine_observation`]; each field says its default (the track
 /// refinement's; the sub-pixel stage sets its own window, radius, move and

@@ -32,13 +32,14 @@
 //! The stage lets more matches pass the 1.0-px fundamental-matrix RANSAC and raises
 //! pair pose AUC, at about 1.5 s per pair at 1024 px (see
 //! docs/decisions/201-subpixel-stage.md).
-use crate::util::options::{require, InvalidOption};
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::image::{refine_observation, GrayImage, PatchMatchOptions, PatchOutcome};
+use crate::matcher::network::CELL;
 use crate::matcher::preprocess::GrayImage32;
+use crate::util::options::{require, InvalidOption};
 
 /// Options of [`refine_pair_subpixel`]; each field says its default.
 #[derive(Clone, Debug, PartialEq)]
@@ -214,8 +215,8 @@ pub fn refine_pair_subpixel(
         .iter()
         .map(|p| Vector2::new(f64::from(p[0]), f64::from(p[1])))
         .collect();
-    let radius_a = options.neighbour_radius_cells * 8.0 * pair.ratio_a;
-    let radius_b = options.neighbour_radius_cells * 8.0 * pair.ratio_b;
+    let radius_a = options.neighbour_radius_cells * CELL as f64 * pair.ratio_a;
+    let radius_b = options.neighbour_radius_cells * CELL as f64 * pair.ratio_b;
     let buckets_a = Buckets::new(&pa, radius_a.max(1e-6));
     let buckets_b = Buckets::new(&pb, radius_b.max(1e-6));
     let patch = |ratio: f64| PatchMatchOptions {
