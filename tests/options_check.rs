@@ -8,11 +8,19 @@ use tiepoint::refine::track::{PatchRefineOptions, TrackRefineError};
 
 #[test]
 fn defaults_pass_their_checks() {
-    PatchMatchOptions::default().check().expect("patch defaults");
-    PatchRefineOptions::default().check().expect("track defaults");
-    SubpixelOptions::default().check().expect("subpixel defaults");
+    PatchMatchOptions::default()
+        .check()
+        .expect("patch defaults");
+    PatchRefineOptions::default()
+        .check()
+        .expect("track defaults");
+    SubpixelOptions::default()
+        .check()
+        .expect("subpixel defaults");
     VerifyOptions::default().check().expect("verify defaults");
-    PairEvalOptions::default().check().expect("pair eval defaults");
+    PairEvalOptions::default()
+        .check()
+        .expect("pair eval defaults");
 }
 
 #[test]
@@ -54,6 +62,9 @@ fn a_bad_value_is_named() {
     };
     assert!(matches!(
         track.check(),
-        Err(TrackRefineError::InvalidOption { name: "half_window", .. })
+        Err(TrackRefineError::InvalidOption {
+            name: "half_window",
+            ..
+        })
     ));
 }

@@ -130,10 +130,14 @@ mod tests {
         let mut c: Lru<u8, u32> = Lru::with_capacity(4);
         let mut made = 0;
         for _ in 0..3 {
-            let v: Result<u32, ()> = c.get_or_try_insert(7, |_| 1, || {
-                made += 1;
-                Ok(42)
-            });
+            let v: Result<u32, ()> = c.get_or_try_insert(
+                7,
+                |_| 1,
+                || {
+                    made += 1;
+                    Ok(42)
+                },
+            );
             assert_eq!(v, Ok(42));
         }
         assert_eq!(made, 1);
