@@ -61,7 +61,9 @@ impl MatchCompute for CpuCompute {
         &self,
         image: &GrayImage32,
     ) -> Result<(usize, usize, Vec<f32>), ComputeError> {
-        let dense = self.net.dense_features(image)?;
+        // The keypoint head (about 6 % of the FLOPs) is not used by detector-free
+        // matching; the descriptors are the same without it.
+        let dense = self.net.dense_features_without_keypoints(image)?;
         Ok((dense.h8, dense.w8, dense.desc))
     }
 
