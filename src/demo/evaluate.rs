@@ -57,6 +57,15 @@ pub fn evaluate(dir: &Path, truth: &Truth) -> Result<Evaluated, DemoError> {
         path: dir.to_path_buf(),
         source,
     })?;
+    evaluate_read(dir, model, truth)
+}
+
+/// Evaluates `model`, already read from `dir`, against `truth`.
+pub fn evaluate_read(
+    dir: &Path,
+    model: Reconstruction,
+    truth: &Truth,
+) -> Result<Evaluated, DemoError> {
     let report = evaluate_model(&model, &truth.gt).map_err(|source| DemoError::Evaluate {
         path: dir.to_path_buf(),
         source,

@@ -6,11 +6,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use super::evaluate::{evaluate, Evaluated, Truth};
+use super::evaluate::{evaluate, evaluate_read, Evaluated, Truth};
 use super::{error_chain, io_error, DemoError};
 use crate::colmap::database::{CameraRecord, Database, ImageRecord};
 use crate::colmap::model::read_model;
-use crate::colmap::CameraModel;
+use crate::colmap::{CameraModel, Reconstruction};
 use crate::refine::prune::model_folders;
 use crate::synthetic::render::RenderScene;
 
@@ -349,21 +349,22 @@ pub fn create_cameras(db_path: &Path, scene: &RenderScene) -> Result<(), DemoErr
 
 /// Counts the mapper's models and evaluates the one with most registered images.
 pub fn finish_method(run: &mut MethodRun, sparse: &Path, truth: &Truth) {
-    let mut best: Option<(usize, PathBuf)> = None;
+    // The largest model is kept as read, not read again for the evaluation.
+    let mut best: Option<(PathBuf, Reconstruction)> = None;
     for dir in model_folders(sparse) {
         if let Ok(model) = read_model(&dir) {
             run.num_models += 1;
             let n = model.images.len();
-            if best.as_ref().is_none_or(|(m, _)| n > *m) {
-                best = Some((n, dir));
+            if best.as_ref().is_none_or(|(_, m)| n > m.images.len()) {
+                best = Some((dir, model));
             }
         }
     }
-    let Some((_, dir)) = best else {
+    let Some((dir, model)) = best else {
         run.failure = Some("the mapper wrote no model".into());
         return;
     };
-    match evaluate(&dir, truth) {
+    match evaluate_read(&dir, model, truth) {
         Ok(e) => run.evaluated = Some(e),
         Err(err) => run.failure = Some(format!("evaluation failed: {}", error_chain(&err))),
     }
