@@ -73,18 +73,11 @@ pub struct RefineArgs {
     pub thresholds: Vec<f64>,
     /// Which intrinsics bundle adjustment refines: auto, fixed, focal (focal length(s)
     /// and distortion, COLMAP bundle_adjuster's default) or all (also the principal
-    /// point). auto: focal, plus the principal point when every camera of the model has
-    /// at least --auto_principal_point_observations observations per image over at
-    /// least 3 images (dense matches constrain it; sparse ones do not).
+    /// point). auto: the richest of fixed < focal < all that predicts held-out 3D
+    /// points better (two-fold cross-validation over the model's points; the numbers
+    /// are printed and written to --stats_path).
     #[arg(long = "intrinsics", value_enum, default_value = "auto")]
     pub intrinsics: IntrinsicsMode,
-    /// Observations per image from which --intrinsics auto refines the principal point.
-    #[arg(
-        long = "auto_principal_point_observations",
-        visible_alias = "auto-principal-point-observations",
-        default_value_t = 5000
-    )]
-    pub auto_principal_point_observations: usize,
     /// Same as --intrinsics focal.
     #[arg(long = "refine_intrinsics", visible_alias = "refine-intrinsics")]
     pub refine_intrinsics: bool,
@@ -225,7 +218,6 @@ impl RefineArgs {
             output_path: self.output_path.clone(),
             refine,
             intrinsics,
-            auto_principal_point_observations: self.auto_principal_point_observations,
             track_refinement,
             output_format: self.output_type,
             stats_path: self.stats_path.clone(),

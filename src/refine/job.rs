@@ -12,58 +12,13 @@ use std::sync::Arc;
 
 use crate::colmap::database::{Database, DatabaseError};
 use crate::colmap::model::{read_model, write_model, ModelError, ModelFormat};
-use crate::colmap::Reconstruction;
 use crate::util::fs::{write_file_atomically, FsError};
 
 use super::inputs::{check_image_sizes, check_inputs, same_path, InputError};
+use super::intrinsics::choose_intrinsics;
+pub use super::intrinsics::IntrinsicsMode;
 use super::track::{PatchRefineOptions, PatchTrackRefinement};
 use super::{refine, RefineError, RefineOptions, RefineReport, TrackRefinement};
-
-/// Which intrinsics bundle adjustment refines.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum IntrinsicsMode {
-    /// focal, plus the principal point for densely observed cameras.
-    Auto,
-    /// Intrinsics constant.
-    Fixed,
-    /// Focal length(s) and distortion.
-    Focal,
-    /// Focal length(s), distortion and principal point.
-    All,
-}
-
-/// `(refine focal and distortion, refine principal point)` for `mode` on `rec`: auto
-/// refines the principal point when every camera has at least `min_per_image`
-/// observations per registered image over at least 3 images.
-pub fn intrinsics_choice(
-    mode: IntrinsicsMode,
-    rec: &Reconstruction,
-    min_per_image: usize,
-) -> (bool, bool) {
-    match mode {
-        IntrinsicsMode::Fixed => (false, false),
-        IntrinsicsMode::Focal => (true, false),
-        IntrinsicsMode::All => (true, true),
-        IntrinsicsMode::Auto => {
-            let mut per_camera: std::collections::HashMap<u32, (usize, usize)> =
-                std::collections::HashMap::new();
-            for image in rec.images.values() {
-                let e = per_camera.entry(image.camera_id).or_default();
-                e.0 += 1;
-                e.1 += image
-                    .points2d
-                    .iter()
-                    .filter(|p| p.point3d_id.is_some())
-                    .count();
-            }
-            let dense = !per_camera.is_empty()
-                && per_camera
-                    .values()
-                    .all(|&(images, obs)| images >= 3 && obs >= min_per_image * images);
-            (true, dense)
-        }
-    }
-}
 
 /// Options of [`run_refine_job`].
 #[derive(Debug, Clone, PartialEq)]
@@ -78,10 +33,9 @@ pub struct RefineJobOptions {
     pub output_path: PathBuf,
     /// The rounds; its intrinsics flags are set by the job from `intrinsics`.
     pub refine: RefineOptions,
+    /// Which intrinsics the rounds refine; [`IntrinsicsMode::Auto`] decides by
+    /// cross-validation on the input model ([`super::intrinsics`]).
     pub intrinsics: IntrinsicsMode,
-    /// Observations per image from which [`IntrinsicsMode::Auto`] refines the
-    /// principal point.
-    pub auto_principal_point_observations: usize,
     /// Patch track refinement before the rounds; none when `None`.
     pub track_refinement: Option<PatchRefineOptions>,
     pub output_format: ModelFormat,
@@ -182,16 +136,28 @@ pub fn run_refine_job(
         check_image_sizes(&rec, &options.image_path)?;
     }
     let mut refine_options = options.refine.clone();
-    let (focal, principal_point) = intrinsics_choice(
-        options.intrinsics,
-        &rec,
-        options.auto_principal_point_observations,
-    );
+    let decision = match options.intrinsics.flags() {
+        Some(_) => None,
+        None => {
+            let decision = choose_intrinsics(&rec, &refine_options.ba, &mut |line: &str| {
+                progress(&format!("intrinsics auto: {line}"))
+            })
+            .map_err(|source| RefineJobError::Refine(RefineError::Ba(source)))?;
+            for line in decision.lines() {
+                progress(&format!("intrinsics auto: {line}"));
+            }
+            Some(decision)
+        }
+    };
+    let (focal, principal_point) = match &decision {
+        Some(d) => (d.refine_intrinsics, d.refine_principal_point),
+        None => options.intrinsics.flags().unwrap_or((false, false)),
+    };
     refine_options.ba.refine_intrinsics = focal;
     refine_options.ba.refine_principal_point = principal_point;
     progress(&format!(
         "intrinsics ({}): {}",
-        format!("{:?}", options.intrinsics).to_lowercase(),
+        options.intrinsics.name(),
         match (focal, principal_point) {
             (false, _) => "constant",
             (true, false) => "focal length and distortion refined",
@@ -207,10 +173,11 @@ pub fn run_refine_job(
         )
     });
     let step = patch.as_ref().map(|p| p as &dyn TrackRefinement);
-    let report = refine(&mut rec, &refine_options, step, &mut |line: &str| {
+    let mut report = refine(&mut rec, &refine_options, step, &mut |line: &str| {
         progress(line)
     })
     .map_err(RefineJobError::Refine)?;
+    report.intrinsics = decision;
     write_model(
         &rec,
         &options.output_path,
@@ -238,71 +205,4 @@ fn write_stats(path: &Path, report: &RefineReport, overwrite: bool) -> Result<()
         w.write_all(b"\n")?;
         Ok(())
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::colmap::reconstruction::{Image, Point2D};
-
-    fn model(images: u32, observed_per_image: usize, cameras: u32) -> Reconstruction {
-        let mut rec = Reconstruction::default();
-        for i in 0..images {
-            let points2d = (0..observed_per_image + 10)
-                .map(|k| Point2D {
-                    xy: [k as f64, 0.0],
-                    point3d_id: (k < observed_per_image).then_some(k as u64),
-                })
-                .collect();
-            rec.images.insert(
-                i + 1,
-                Image {
-                    image_id: i + 1,
-                    qvec: [1.0, 0.0, 0.0, 0.0],
-                    tvec: [0.0; 3],
-                    camera_id: 1 + i % cameras,
-                    name: format!("{i}.jpg"),
-                    points2d,
-                },
-            );
-        }
-        rec
-    }
-
-    #[test]
-    fn auto_refines_the_principal_point_of_densely_observed_cameras_only() {
-        let dense = model(8, 6000, 1);
-        assert_eq!(
-            intrinsics_choice(IntrinsicsMode::Auto, &dense, 5000),
-            (true, true)
-        );
-        // Unobserved 2D points do not count: 4,999 observed per image is sparse.
-        let sparse = model(8, 4999, 1);
-        assert_eq!(
-            intrinsics_choice(IntrinsicsMode::Auto, &sparse, 5000),
-            (true, false)
-        );
-        // Two images are too few even when dense.
-        assert_eq!(
-            intrinsics_choice(IntrinsicsMode::Auto, &model(2, 9000, 1), 5000),
-            (true, false)
-        );
-        // Every camera must qualify: 8 images over 3 cameras leaves one with 2.
-        assert_eq!(
-            intrinsics_choice(IntrinsicsMode::Auto, &model(8, 9000, 3), 5000),
-            (true, false)
-        );
-        assert_eq!(
-            intrinsics_choice(IntrinsicsMode::Fixed, &dense, 5000),
-            (false, false)
-        );
-        assert_eq!(
-            intrinsics_choice(IntrinsicsMode::Focal, &dense, 5000),
-            (true, false)
-        );
-        assert_eq!(
-            intrinsics_choice(IntrinsicsMode::All, &sparse, 5000),
-            (true, true)
-        );
-    }
 }

@@ -27,12 +27,13 @@
 //! the cameras of the previous round). [`track`] holds the patch-based refiner.
 //!
 //! Around it: [`job`] is the `tiepoint refine` job (read, check with [`inputs`],
-//! refine, write a new model); [`pair_check`] judges a database's verified pairs
+//! choose the intrinsics with [`intrinsics`], refine, write a new model); [`pair_check`] judges a database's verified pairs
 //! against a model and [`prune`] writes a database copy without the contradicted
 //! ones (`tiepoint prune_pairs`).
 pub mod ba;
 pub mod filter;
 pub mod inputs;
+pub mod intrinsics;
 pub mod job;
 pub mod pair_check;
 pub mod prune;
@@ -202,6 +203,8 @@ pub struct RefineReport {
     /// if one ran.
     pub track_refinement: Option<(String, usize)>,
     pub rounds: Vec<RoundReport>,
+    /// How `--intrinsics auto` chose the intrinsics, when it ran.
+    pub intrinsics: Option<intrinsics::IntrinsicsDecision>,
 }
 
 impl RefineReport {
@@ -334,5 +337,6 @@ pub fn refine(
         input,
         track_refinement: total_moved,
         rounds,
+        intrinsics: None,
     })
 }
