@@ -63,7 +63,10 @@ fn off_centre_principal_points_are_freed_and_recovered() {
     let focal = centre_error(&start, gt, IntrinsicsMode::Focal);
     let all = centre_error(&start, gt, IntrinsicsMode::All);
     println!("centre error: focal {focal:.4} m, all {all:.4} m");
-    assert!(all < 0.5 * focal, "freeing the principal point did not help: {all} vs {focal}");
+    assert!(
+        all < 0.5 * focal,
+        "freeing the principal point did not help: {all} vs {focal}"
+    );
 }
 
 #[test]
