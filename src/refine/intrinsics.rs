@@ -44,6 +44,14 @@ use super::ba::{bundle_adjust, solve, BaError, BaOptions, BaProblem, Gauge, Pose
 /// parameters that do not predict better are freed in at most 1 of 40 models.
 pub const MIN_Z: f64 = 1.96;
 
+/// At most this many 3D points take part in the cross-validation, chosen by a hash
+/// of their id (spread over the whole model): a camera's intrinsics are at most ten
+/// numbers, and the test's z grows with the square root of the points, so 20,000
+/// points (about 80,000 observations) decide as clearly as a dense model's 100,000
+/// at a fifth of the time. Only the power of the test depends on it, never which
+/// way a clear case goes; the rounds then use every point.
+pub const MAX_POINTS: usize = 20_000;
+
 /// Which intrinsics bundle adjustment refines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -143,14 +151,36 @@ impl IntrinsicsDecision {
     }
 }
 
-/// The fold of a 3D point: a stable hash of its id, so that the split is the same
-/// on every run and spreads over the scene.
-fn fold_of(point3d_id: u64) -> usize {
-    // splitmix64's finaliser.
+/// splitmix64's finaliser: a stable hash of a point id, the same on every run.
+fn mix(point3d_id: u64) -> u64 {
     let mut z = point3d_id.wrapping_add(0x9e37_79b9_7f4a_7c15);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    ((z ^ (z >> 31)) & 1) as usize
+    z ^ (z >> 31)
+}
+
+/// The fold of a 3D point (the hash's lowest bit), spread over the scene.
+fn fold_of(point3d_id: u64) -> usize {
+    (mix(point3d_id) & 1) as usize
+}
+
+/// `rec` with at most `max_points` of its 3D points with two or more observations:
+/// those with the smallest hash (its upper bits, independent of the fold bit).
+fn subsample(rec: &Reconstruction, max_points: usize) -> Option<Reconstruction> {
+    let mut keys: Vec<(u64, u64)> = rec
+        .points3d
+        .values()
+        .filter(|p| p.track.len() >= 2)
+        .map(|p| (mix(p.point3d_id) >> 1, p.point3d_id))
+        .collect();
+    if keys.len() <= max_points {
+        return None;
+    }
+    keys.select_nth_unstable(max_points);
+    let kept: std::collections::HashSet<u64> = keys[..max_points].iter().map(|k| k.1).collect();
+    let mut out = rec.clone();
+    out.points3d.retain(|id, _| kept.contains(id));
+    Some(out)
 }
 
 /// `rec` with only the 3D points of `fold` (images and cameras as they are).
@@ -254,6 +284,8 @@ pub fn choose_intrinsics(
     progress: &mut dyn FnMut(&str),
 ) -> Result<IntrinsicsDecision, BaError> {
     let start = Instant::now();
+    let subsampled = subsample(rec, MAX_POINTS);
+    let rec = subsampled.as_ref().unwrap_or(rec);
     let mut costs = Vec::new();
     for mode in LADDER {
         progress(&format!("cross-validating intrinsics '{}'", mode.name()));
@@ -330,6 +362,34 @@ fn mean_and_standard_error(d: &[f64]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn subsample_keeps_the_cap_of_multi_view_points() {
+        use crate::colmap::reconstruction::{Point3D, TrackElement};
+        let mut rec = Reconstruction::default();
+        for id in 1..=100u64 {
+            let views = if id % 10 == 0 { 1 } else { 2 };
+            rec.points3d.insert(
+                id,
+                Point3D {
+                    point3d_id: id,
+                    xyz: [0.0; 3],
+                    rgb: [0; 3],
+                    error: 0.0,
+                    track: (0..views)
+                        .map(|i| TrackElement {
+                            image_id: i + 1,
+                            point2d_idx: id as u32,
+                        })
+                        .collect(),
+                },
+            );
+        }
+        assert!(subsample(&rec, 90).is_none(), "90 points have two views");
+        let kept = subsample(&rec, 40).unwrap();
+        assert_eq!(kept.points3d.len(), 40);
+        assert!(kept.points3d.values().all(|p| p.track.len() == 2));
+    }
 
     #[test]
     fn folds_split_ids_about_evenly_and_stably() {
