@@ -47,6 +47,11 @@ Track refinement (--track_refinement patch) first moves every track's observatio
 sub-pixel agreement with a reference view by patch matching in the full-resolution
 images of --image_path (before round 1, or before every round with
 --track_refinement_every_round).
+Intrinsics (--intrinsics auto, the default): before the rounds, two-fold
+cross-validation over the model's 3D points (at most 20,000) scores intrinsics
+constant, focal length and distortion, and also the principal point; a richer choice
+is taken only when it lowers the held-out cost by more than 1.96 standard errors. The
+scores are printed and written to --stats_path (key \"intrinsics\").
 Rounds (default 1.5 px then 1.0 px): bundle adjustment; drop observations whose
 reprojection error exceeds the round's threshold and points left with fewer than two;
 re-triangulate points that lost observations; merge 3D points whose observations
@@ -54,6 +59,12 @@ reproject within the threshold into each other's images; bundle adjustment again
 The model's images must be in the database (by name, with the same keypoints) and in
 --image_path (at their cameras' sizes for track refinement). Statistics per round (3D points, observations, mean reprojection error)
 are printed and, with --stats_path, written as JSON.
+Works on any COLMAP model with its database, SIFT projects included: the patch step
+moves whatever keypoints the model observes.
+Examples:
+  tiepoint refine --database_path db.db --image_path images --input_path sparse/0 \\
+      --output_path refined
+  tiepoint refine ... --intrinsics all --track_refinement none --stats_path refine.json
 Exit codes: 0 done; 2 failed (nothing written).")]
 pub struct RefineArgs {
     /// COLMAP database the model was reconstructed from (read only).

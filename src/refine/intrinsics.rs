@@ -111,6 +111,9 @@ pub struct CandidateScore {
     pub z: Option<f64>,
     /// Whether it became the choice.
     pub chosen: bool,
+    /// Iterations of the two fold fits and of the two held-out re-estimations.
+    pub fit_iterations: [usize; 2],
+    pub held_out_iterations: [usize; 2],
 }
 
 /// What [`choose_intrinsics`] decided and the numbers that decided it.
@@ -195,7 +198,7 @@ fn with_fold(rec: &Reconstruction, fold: usize) -> Reconstruction {
 fn held_out_costs(
     held: &Reconstruction,
     options: &BaOptions,
-) -> Result<HashMap<u64, (f64, f64, usize)>, BaError> {
+) -> Result<(PointCosts, usize), BaError> {
     let point_options = BaOptions {
         refine_intrinsics: false,
         refine_principal_point: false,
@@ -206,7 +209,7 @@ fn held_out_costs(
     for image in &mut problem.images {
         image.freedom = PoseFreedom::Fixed;
     }
-    solve(&mut problem, &point_options)?;
+    let iterations = solve(&mut problem, &point_options)?.iterations;
     let rotations: Vec<Matrix3<f64>> = problem
         .state
         .rotations
@@ -242,16 +245,19 @@ fn held_out_costs(
             out.insert(problem.point_ids[p], (cost, squared, n));
         }
     }
-    Ok(out)
+    Ok((out, iterations))
 }
 
-/// Held-out figures of one candidate over both folds: per point id, its cost,
-/// squared residual sum and observation count.
+/// Per point id: held-out cost, squared residual sum and observation count.
+type PointCosts = HashMap<u64, (f64, f64, usize)>;
+
+/// Held-out figures of one candidate over both folds, and the iterations of the
+/// fits and of the held-out re-estimations.
 fn candidate_costs(
     rec: &Reconstruction,
     base: &BaOptions,
     mode: IntrinsicsMode,
-) -> Result<HashMap<u64, (f64, f64, usize)>, BaError> {
+) -> Result<(PointCosts, [usize; 2], [usize; 2]), BaError> {
     let (focal, principal_point) = mode.flags().unwrap_or((false, false));
     let fit_options = BaOptions {
         refine_intrinsics: focal,
@@ -259,9 +265,10 @@ fn candidate_costs(
         ..base.clone()
     };
     let mut all = HashMap::new();
+    let (mut fit_iterations, mut held_iterations) = ([0; 2], [0; 2]);
     for held_fold in 0..2 {
         let mut fit = with_fold(rec, 1 - held_fold);
-        bundle_adjust(&mut fit, &fit_options)?;
+        fit_iterations[held_fold] = bundle_adjust(&mut fit, &fit_options)?.iterations;
         let mut held = with_fold(rec, held_fold);
         held.cameras = fit.cameras.clone();
         for (id, image) in held.images.iter_mut() {
@@ -270,9 +277,11 @@ fn candidate_costs(
                 image.tvec = fitted.tvec;
             }
         }
-        all.extend(held_out_costs(&held, base)?);
+        let (costs, iterations) = held_out_costs(&held, base)?;
+        held_iterations[held_fold] = iterations;
+        all.extend(costs);
     }
-    Ok(all)
+    Ok((all, fit_iterations, held_iterations))
 }
 
 /// Decides which intrinsics to refine (module docs) with the bundle adjustment
@@ -287,9 +296,12 @@ pub fn choose_intrinsics(
     let subsampled = subsample(rec, MAX_POINTS);
     let rec = subsampled.as_ref().unwrap_or(rec);
     let mut costs = Vec::new();
+    let mut iterations = Vec::new();
     for mode in LADDER {
         progress(&format!("cross-validating intrinsics '{}'", mode.name()));
-        costs.push(candidate_costs(rec, base, mode)?);
+        let (c, fit, held) = candidate_costs(rec, base, mode)?;
+        costs.push(c);
+        iterations.push((fit, held));
     }
     // Points scored by every candidate (a point can drop out of one when a camera
     // puts it behind itself).
@@ -316,6 +328,8 @@ pub fn choose_intrinsics(
             standard_error: None,
             z: None,
             chosen: false,
+            fit_iterations: iterations[k].0,
+            held_out_iterations: iterations[k].1,
         };
         if k > 0 {
             let d: Vec<f64> = ids
