@@ -124,9 +124,9 @@ scene, label, seconds, text = sys.argv[1:5]
 d = json.loads(text)
 s = d["statistics"]
 p = d["position_error"]
-unit, scale = ("mm", 1000.0) if scene != "demo" else ("m", 1.0)
+# Both ground truths are in metres; millimetres for all.
 print(f"| {scene} | {label} | {s['num_registered_images']}/{d['gt_images']} | "
-      f"{s['num_points3d']} | {p['mean'] * scale:.2f} / {p['max'] * scale:.2f} {unit} | {seconds} |")
+      f"{s['num_points3d']} | {p['mean'] * 1000:.2f} / {p['max'] * 1000:.2f} mm | {seconds} |")
 EOF
 }
 
