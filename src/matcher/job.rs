@@ -31,7 +31,6 @@ use std::process::Command;
 use std::sync::Arc;
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use thiserror::Error;
 
 use crate::colmap::camera_models::CameraModelError;
@@ -60,6 +59,7 @@ use crate::util::fs::{write_bytes_atomically, FsError};
 use crate::util::hash::fnv1a64;
 use crate::util::image_files::find_images;
 use crate::util::lru::Lru;
+use crate::util::progress::Progress;
 
 /// Geometric verification of the matches written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -527,16 +527,11 @@ impl PairMatcher<'_> {
         // Decoded full-resolution images for the sub-pixel stage, a few at a time.
         let mut full_res: Lru<usize, Arc<GrayImage>> = Lru::with_capacity(6);
         let mut totals = SubpixelTotals::default();
-        let progress = ProgressBar::new(pairs.len() as u64);
-        progress.set_style(
-            ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} pairs, {elapsed} {msg}")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        progress.set_prefix("match");
+        let progress = Progress::new("match", "pairs", pairs.len() as u64);
         let mut failed_images: BTreeMap<usize, String> = BTreeMap::new();
         let mut all_pairs: Vec<PairMatches> = Vec::with_capacity(pairs.len());
         for &(i, j) in pairs {
-            progress.inc(1);
+            progress.inc();
             if failed_images.contains_key(&i) || failed_images.contains_key(&j) {
                 continue;
             }
@@ -555,7 +550,7 @@ impl PairMatcher<'_> {
                     let msg = format!("{e:#}");
                     let bad = e.failed_image().filter(|&k| k == j).unwrap_or(i);
                     let line = format!("skipped image {}: {}", self.registered[bad].name, msg);
-                    progress.suspend(|| eprintln!("{line}"));
+                    progress.println(&line);
                     report.skipped.push(line);
                     failed_images.insert(bad, msg);
                     continue;
@@ -570,7 +565,7 @@ impl PairMatcher<'_> {
             all_pairs.push(pair);
             report.computed += 1;
         }
-        progress.finish_and_clear();
+        progress.finish();
         let counts = self.extractor.counts();
         eprintln!(
             "matched {} pairs, {} from the match store {}; {} network runs, {} feature maps from the store ({:.1} s)",
@@ -598,7 +593,7 @@ impl PairMatcher<'_> {
         path: &Path,
         ri: &Registered,
         rj: &Registered,
-        progress: &ProgressBar,
+        progress: &Progress,
     ) -> Option<PairMatches> {
         if self.overwrite || !path.exists() {
             return None;
@@ -611,7 +606,7 @@ impl PairMatcher<'_> {
             }
             Ok(_) => None,
             Err(e) => {
-                progress.suspend(|| eprintln!("recomputing: {e}"));
+                progress.println(&format!("recomputing: {e}"));
                 None
             }
         }

@@ -4,4 +4,5 @@ pub mod hash;
 pub mod image_files;
 pub mod lru;
 pub mod options;
+pub mod progress;
 pub mod rng;
