@@ -8,6 +8,7 @@ use crate::matcher::error::PipelineError;
 use crate::matcher::fine::GridGeometry;
 use crate::matcher::preprocess::{prepare_scaled, GrayImage32, PreprocessError};
 use crate::matcher::rotation::{rotate_image, Rotation};
+use crate::matcher::stage_time::{Stage, StageTimes};
 use crate::util::lru::Lru;
 
 /// The dense descriptors of one image at one size and orientation.
@@ -173,6 +174,7 @@ pub struct Extractor<'a> {
     cache: Option<&'a dyn FeatureCache>,
     memory: Mutex<Lru<FeatureKey, Arc<ImageFeatures>>>,
     counts: Mutex<ExtractorCounts>,
+    times: StageTimes,
 }
 
 impl<'a> Extractor<'a> {
@@ -188,6 +190,7 @@ impl<'a> Extractor<'a> {
             cache,
             memory: Mutex::new(Lru::with_budget(MEMORY_BYTES)),
             counts: Mutex::new(ExtractorCounts::default()),
+            times: StageTimes::default(),
         }
     }
 
@@ -202,6 +205,12 @@ impl<'a> Extractor<'a> {
 
     pub fn counts(&self) -> ExtractorCounts {
         self.counts.lock().map(|c| *c).unwrap_or_default()
+    }
+
+    /// Wall time by stage of everything run through this extractor: its own
+    /// (decoding, backbone, feature store) and what the pair matching adds.
+    pub fn stage_times(&self) -> &StageTimes {
+        &self.times
     }
 
     pub(crate) fn source(&self, image: usize) -> Result<&ImageSource, PipelineError> {
@@ -232,15 +241,17 @@ impl<'a> Extractor<'a> {
     pub fn decode(&self, image: usize) -> Result<GrayImage32, PipelineError> {
         let src = self.source(image)?;
         self.bump(|c| c.decodes += 1);
-        let img = image::open(&src.path).map_err(|source| PipelineError::Image {
-            index: image,
-            name: src.name.clone(),
-            source: PreprocessError::Read {
-                path: src.path.clone(),
-                source,
-            },
-        })?;
-        Ok(GrayImage32::from_dynamic(&img))
+        self.times.time(Stage::Decode, || {
+            let img = image::open(&src.path).map_err(|source| PipelineError::Image {
+                index: image,
+                name: src.name.clone(),
+                source: PreprocessError::Read {
+                    path: src.path.clone(),
+                    source,
+                },
+            })?;
+            Ok(GrayImage32::from_dynamic(&img))
+        })
     }
 
     /// The features of `image` at `image_size`, rotated by `k·45°`.
@@ -287,10 +298,11 @@ impl<'a> Extractor<'a> {
             };
             let mut found = self.recall(&key);
             if found.is_none() {
-                if let Some(f) = self
-                    .cache
-                    .and_then(|c| c.load(&src, image_size, upscale, k))
-                {
+                let loaded = self.times.time(Stage::FeatureStore, || {
+                    self.cache
+                        .and_then(|c| c.load(&src, image_size, upscale, k))
+                });
+                if let Some(f) = loaded {
                     self.bump(|c| c.cache_loads += 1);
                     let f = Arc::new(f);
                     self.remember(key, f.clone());
@@ -305,17 +317,22 @@ impl<'a> Extractor<'a> {
                 if slot.is_some() {
                     continue;
                 }
-                let f = compute_features_on(
-                    self.compute,
-                    &gray,
-                    image_size,
-                    upscale,
-                    k,
-                    (image, &src.name),
-                )?;
+                let f = self.times.time(Stage::Backbone, || {
+                    compute_features_on(
+                        self.compute,
+                        &gray,
+                        image_size,
+                        upscale,
+                        k,
+                        (image, &src.name),
+                    )
+                })?;
                 self.bump(|c| c.network_runs += 1);
                 if let Some(cache) = self.cache {
-                    if let Err(message) = cache.save(&src, image_size, upscale, k, &f) {
+                    let saved = self.times.time(Stage::FeatureStore, || {
+                        cache.save(&src, image_size, upscale, k, &f)
+                    });
+                    if let Err(message) = saved {
                         return Err(PipelineError::Cache {
                             index: image,
                             name: src.name.clone(),

@@ -46,6 +46,7 @@ use crate::matcher::network::{NetworkError, StateDict, WeightsError};
 use crate::matcher::options::{default_scoring_size, PipelineOptions, RotationMode, ScaleMode};
 use crate::matcher::pair::{match_pair, PairMatch};
 use crate::matcher::pair_selection::{make_pairs, PairImage, PairList, PairSpec, PairsError};
+use crate::matcher::stage_time::{Stage, StageTimes};
 use crate::matcher::store::{MatchStore, StoreError};
 use crate::matcher::subpixel::{
     refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions, SubpixelStats,
@@ -352,7 +353,9 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         &registered,
         options,
         &mut report,
+        (extractor.stage_times(), started),
     )?;
+    eprint!("{}", extractor.stage_times().table(started.elapsed()));
     eprintln!("done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(report)
 }
@@ -528,6 +531,7 @@ impl PairMatcher<'_> {
         let mut full_res: Lru<usize, Arc<GrayImage>> = Lru::with_capacity(6);
         let mut totals = SubpixelTotals::default();
         let progress = Progress::new("match", "pairs", pairs.len() as u64);
+        let times = self.extractor.stage_times();
         let mut failed_images: BTreeMap<usize, String> = BTreeMap::new();
         let mut all_pairs: Vec<PairMatches> = Vec::with_capacity(pairs.len());
         for &(i, j) in pairs {
@@ -537,7 +541,10 @@ impl PairMatcher<'_> {
             }
             let (ri, rj) = (&self.registered[i], &self.registered[j]);
             let path = self.store.pair_path(&ri.name, &rj.name, &settings);
-            if let Some(stored) = self.stored_pair(&path, ri, rj, &progress) {
+            let stored = times.time(Stage::PairStore, || {
+                self.stored_pair(&path, ri, rj, &progress)
+            });
+            if let Some(stored) = stored {
                 all_pairs.push(stored);
                 report.reused += 1;
                 continue;
@@ -556,7 +563,9 @@ impl PairMatcher<'_> {
                     continue;
                 }
             };
-            let pair = self.save_pair(&path, ri, rj, result, subpixel_stats.as_ref())?;
+            let pair = times.time(Stage::PairStore, || {
+                self.save_pair(&path, ri, rj, result, subpixel_stats.as_ref())
+            })?;
             if let Some(st) = &subpixel_stats {
                 totals.0 += st.matches;
                 totals.1 += st.moved;
@@ -623,6 +632,22 @@ impl PairMatcher<'_> {
         let Some(sp) = &self.subpixel else {
             return Ok((r, None));
         };
+        let times = self.extractor.stage_times();
+        let stats = times.time_excluding_features(Stage::Subpixel, || {
+            self.subpixel_stage(&mut r, i, j, sp, full_res)
+        })?;
+        Ok((r, Some(stats)))
+    }
+
+    /// The sub-pixel stage of one pair's matches on the full-resolution images.
+    fn subpixel_stage(
+        &self,
+        r: &mut PairMatch,
+        i: usize,
+        j: usize,
+        sp: &SubpixelOptions,
+        full_res: &mut Lru<usize, Arc<GrayImage>>,
+    ) -> Result<SubpixelStats, PipelineError> {
         let mut full = |index: usize| {
             full_res.get_or_try_insert(
                 index,
@@ -644,7 +669,7 @@ impl PairMatcher<'_> {
             &image_b,
             sp,
         );
-        Ok((r, Some(stats)))
+        Ok(stats)
     }
 
     /// Writes a computed pair into the match store (its record, then its matches).
@@ -700,6 +725,7 @@ fn write_pairs(
     registered: &[Registered],
     options: &MatchJobOptions,
     report: &mut MatchJobReport,
+    (times, started): (&StageTimes, Instant),
 ) -> Result<(), MatchJobError> {
     let already_written = report.computed == 0 && {
         let mut all = true;
@@ -720,7 +746,7 @@ fn write_pairs(
     }
     report.written = true;
     let tracks_started = Instant::now();
-    let tracked = apply(options.tracks, all_pairs)?;
+    let tracked = times.time(Stage::TrackConnection, || apply(options.tracks, all_pairs))?;
     let tracks_s = tracks_started.elapsed().as_secs_f64();
     // Keypoints tiepoint wrote earlier may be replaced (images added), others not.
     let names: BTreeMap<u32, String> = registered
@@ -733,6 +759,7 @@ fn write_pairs(
         path: options.database_path.clone(),
         source,
     };
+    let verify_started = Instant::now();
     if options.verify == VerifyMode::Colmap {
         let summary = write_raw_matches(db, &tracked, replace).map_err(write_error)?;
         ledger.after_write(&names, &tracked.keypoints)?;
@@ -745,11 +772,14 @@ fn write_pairs(
         if options.stats_path.is_some() {
             eprintln!("note: --stats_path describes tiepoint's own verification; with --verify colmap it is not written");
         }
-        return verify_with_colmap(options, all_pairs, registered);
+        let verified = verify_with_colmap(options, all_pairs, registered);
+        times.add(Stage::VerifyAndWrite, verify_started.elapsed());
+        return verified;
     }
     let summary =
         write_tracked(db, &tracked, &VerifyOptions::default(), replace).map_err(write_error)?;
     ledger.after_write(&names, &tracked.keypoints)?;
+    times.add(Stage::VerifyAndWrite, verify_started.elapsed());
     let inliers: usize = summary.verifications.iter().map(|v| v.num_inliers()).sum();
     eprintln!(
         "wrote {} keypoints of {} images, {} pairs, {} verified matches ({:.1} per pair)",
@@ -762,7 +792,8 @@ fn write_pairs(
     let stats = TrackStats::new(options.tracks, &tracked, &summary);
     eprintln!("{stats}\n  strategy time:        {tracks_s:.2} s");
     if let Some(path) = &options.stats_path {
-        write_bytes_atomically(path, stats.to_json().as_bytes()).map_err(|source| {
+        let json = with_stage_seconds(&stats.to_json(), times.to_json(started.elapsed()));
+        write_bytes_atomically(path, json.as_bytes()).map_err(|source| {
             MatchJobError::WriteStats {
                 path: path.clone(),
                 source,
@@ -770,6 +801,21 @@ fn write_pairs(
         })?;
     }
     Ok(())
+}
+
+/// The statistics JSON `stats` with the key `stage_seconds` added (the wall time by
+/// stage up to writing it); `stats` unchanged when it is not a JSON object.
+fn with_stage_seconds(stats: &str, stages: serde_json::Value) -> String {
+    match serde_json::from_str::<serde_json::Value>(stats) {
+        Ok(serde_json::Value::Object(mut map)) => {
+            map.insert("stage_seconds".into(), stages);
+            let mut out = serde_json::to_string_pretty(&serde_json::Value::Object(map))
+                .unwrap_or_else(|_| stats.to_string());
+            out.push('\n');
+            out
+        }
+        _ => stats.to_string(),
+    }
 }
 
 /// Lets COLMAP verify `pairs`, whose raw matches are in the database and whose

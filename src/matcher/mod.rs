@@ -7,12 +7,13 @@
 //! - [`weights_path`]: where the weights are looked for.
 //! - [`coarse`]: dense dual-softmax mutual-nearest-neighbour matching of two grids.
 //! - [`fine`]: decoding the fine head's offsets into bidirectional sub-pixel matches.
-//! - [`exif`]: the EXIF focal length prior of new cameras, read by hand from JPEGs.
+//! - [`exif`]: the EXIF focal length prior of new cameras.
 //! - [`options`], [`error`], [`compute`], [`rotation`], [`features`], [`scoring`],
 //!   [`pair`]: one pair's matching (its options and searches, errors, the backend
 //!   trait, rotated copies, cached features, candidate scores, `match_pair`).
 //! - [`pair_selection`]: which pairs to match; [`store`] and [`ledger`]: what is kept
-//!   beside the database; [`device`]: where the arithmetic runs; [`job`]: the match job.
+//!   beside the database; [`device`]: where the arithmetic runs; [`job`]: the match job;
+//!   [`stage_time`]: its wall time by stage.
 //!
 //! Descriptor layout shared with coarse and fine matching: see
 //! [`network::xfeat`] (cell `(i, j)` at `desc[(i * w8 + j) * 64 ..]`, raw,
@@ -33,6 +34,7 @@ pub mod pair_selection;
 pub mod preprocess;
 pub mod rotation;
 pub mod scoring;
+pub mod stage_time;
 pub mod store;
 pub mod subpixel;
 pub mod weights_path;

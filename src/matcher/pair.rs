@@ -16,6 +16,7 @@ use crate::matcher::options::{
     identity_is_clear, PipelineOptions, RotationMode, ScaleMode, ORIENTATIONS, SCALE_SEARCH_UPSCALE,
 };
 use crate::matcher::scoring::{best_orientation, coarse, geometric_score};
+use crate::matcher::stage_time::Stage;
 
 /// The matches of one pair (the matcher's; `eval::pairs::PairResult` is a pair's evaluation).
 #[derive(Clone, Debug, PartialEq)]
@@ -75,7 +76,10 @@ pub fn match_pair(
     let names = (name_a.as_str(), name_b.as_str());
     let fa0 = extractor.features(a, options.max_image_size, 0)?;
     let fb0 = extractor.features(b, options.max_image_size, 0)?;
-    let coarse0 = coarse(extractor.compute(), &fa0, &fb0, &options.coarse, names)?;
+    let times = extractor.stage_times();
+    let coarse0 = times.time(Stage::Coarse, || {
+        coarse(extractor.compute(), &fa0, &fb0, &options.coarse, names)
+    })?;
     let cells = fa0.cells().min(fb0.cells());
     let identity_coarse_matches = coarse0.len();
     let mut orientation_scores = Vec::new();
@@ -92,7 +96,9 @@ pub fn match_pair(
         upscale_b: 1,
     };
     if !identity_accepted && options.rotation == RotationMode::Search {
-        orientation_scores = search_orientation(extractor, (a, b), options, names, &mut kept)?;
+        orientation_scores = times.time_excluding_features(Stage::RotationSearch, || {
+            search_orientation(extractor, (a, b), options, names, &mut kept)
+        })?;
     }
     // A rotation that made the match clear (the identity's test, on the rotated
     // grids) settles the pair: the scale candidates would cost two full-size matches
@@ -104,9 +110,13 @@ pub fn match_pair(
             options,
         );
     if !identity_accepted && !rotation_accepted && options.scale == ScaleMode::Search {
-        scale_scores = search_scale(extractor, (a, b), options, names, &mut kept)?;
+        scale_scores = times.time_excluding_features(Stage::ScaleSearch, || {
+            search_scale(extractor, (a, b), options, names, &mut kept)
+        })?;
     }
-    let mut result = fine_matches(extractor, &kept, options, names)?;
+    let mut result = times.time(Stage::Fine, || {
+        fine_matches(extractor, &kept, options, names)
+    })?;
     result.orientation_scores = orientation_scores;
     result.scale_scores = scale_scores;
     result.identity_accepted = identity_accepted;
