@@ -7,92 +7,20 @@
 //! pycolmap opens a 3.8 database by upgrading its schema, so it reads copies; the
 //! test checks that the originals stay byte for byte as they were.
 //!
-//! Set-up: a throwaway virtual environment with `pycolmap==4.2.1`, made once with
-//! `/usr/bin/python3 -m venv` (Debian's `python3-venv`, installed by
-//! `colmap_scripts/setup.sh`; else the `python3` on PATH) and cached in
-//! `$TIEPOINT_CACHE/venv-pycolmap-4.2.1` (default `~/.cache/tiepoint`). Without Python
-//! or PyPI the test fails under `CI=true` and otherwise prints a notice and returns.
+//! Set-up: the cached virtual environment with `pycolmap==4.2.1` of
+//! `support::pycolmap` (made on first use). Without Python or PyPI the test fails
+//! under `CI=true` and otherwise prints a notice and returns.
 mod support;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use serde_json::Value;
-use support::{cache_dir, tiepoint_ok, unavailable};
+use support::pycolmap::{pycolmap_python, PYCOLMAP_VERSION};
+use support::tiepoint_ok;
 use tiepoint::synthetic::{Scene, SceneOptions};
 
-const PYCOLMAP_VERSION: &str = "4.2.1";
 const SEED: u64 = 5;
-
-fn skip_or_fail(why: &str) -> Option<PathBuf> {
-    unavailable(why);
-    None
-}
-
-/// The venv's python with pycolmap installed, made on first use.
-fn pycolmap_python() -> Option<PathBuf> {
-    let cache = cache_dir();
-    let venv = cache.join(format!("venv-pycolmap-{PYCOLMAP_VERSION}"));
-    let python = venv.join("bin").join("python");
-    let works = |py: &Path| {
-        Command::new(py)
-            .args([
-                "-c",
-                &format!("import pycolmap; assert pycolmap.__version__ == '{PYCOLMAP_VERSION}'"),
-            ])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
-    };
-    if works(&python) {
-        return Some(python);
-    }
-    let base = ["/usr/bin/python3", "python3"].into_iter().find(|py| {
-        Command::new(py)
-            .args(["-c", "import venv, ensurepip"])
-            .output()
-            .map(|o| o.status.success())
-            .unwrap_or(false)
-    });
-    let Some(base) = base else {
-        return skip_or_fail("no python3 with venv (apt-get install -y python3-venv)");
-    };
-    std::fs::create_dir_all(&cache).expect("creating the cache folder");
-    // Built beside its final place and renamed, so a broken half venv never stays.
-    let tmp = tempfile::Builder::new()
-        .prefix(".venv-pycolmap-")
-        .tempdir_in(&cache)
-        .expect("temp folder in the cache");
-    let made = Command::new(base)
-        .args(["-m", "venv"])
-        .arg(tmp.path())
-        .output();
-    if !made.map(|o| o.status.success()).unwrap_or(false) {
-        return skip_or_fail(&format!("{base} -m venv failed"));
-    }
-    let pip = Command::new(tmp.path().join("bin").join("pip"))
-        .args(["install", "--quiet", "--disable-pip-version-check"])
-        .arg(format!("pycolmap=={PYCOLMAP_VERSION}"))
-        .output()
-        .expect("spawning pip");
-    if !pip.status.success() {
-        return skip_or_fail(&format!(
-            "pip install pycolmap=={PYCOLMAP_VERSION} failed: {}",
-            String::from_utf8_lossy(&pip.stderr)
-        ));
-    }
-    let _ = std::fs::remove_dir_all(&venv);
-    let kept = tmp.keep();
-    std::fs::rename(&kept, &venv).expect("moving the venv into place");
-    // Only `bin/python` is used: it finds the venv through `pyvenv.cfg` beside it, so
-    // the move does not matter (the scripts' stale shebangs are never run).
-    assert!(
-        works(&python),
-        "pycolmap does not import from {}",
-        venv.display()
-    );
-    Some(python)
-}
 
 const READER: &str = r#"
 import json, sys

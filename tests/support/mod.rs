@@ -5,6 +5,8 @@
 //! - [`ba`]: seeded synthetic scenes, perturbations and camera-centre errors for the
 //!   bundle-adjustment and refinement tests;
 //! - [`model`]: a seeded hand-made sparse model for the `model_*` tests;
+//! - [`pycolmap`]: the cached Python environment with pycolmap 4.2.1 for the
+//!   `pycolmap_*` tests;
 //! - [`reliability`]: database integrity checks, table dumps, peak memory and
 //!   seeded overlapping test images for the `reliability_*` and `gpu_*` tests;
 //! - [`texture`]: a smooth value-noise texture with an analytic correspondence for
@@ -21,6 +23,7 @@
 
 pub mod ba;
 pub mod model;
+pub mod pycolmap;
 pub mod reliability;
 pub mod texture;
 
