@@ -2,24 +2,41 @@
 # The whole tiepoint pipeline on one image folder, printing each step's wall time:
 #   1. tiepoint match   --database_path WORKSPACE/database.db --image_path IMAGES
 #                       --stats_path WORKSPACE/match_stats.json [extra match args]
-#   2. colmap mapper    --database_path WORKSPACE/database.db --image_path IMAGES
-#                       --output_path WORKSPACE/sparse
+#   2. the mapper (--mapper): colmap mapper --database_path WORKSPACE/database.db
+#                       --image_path IMAGES --output_path WORKSPACE/sparse, or COLMAP 4's
+#                       incremental or global mapper through pycolmap 4.2.1 on a copy
+#                       of the database (colmap_scripts/pycolmap_mapper.py)
 #   3. tiepoint refine  --input_path WORKSPACE/sparse/0 --output_path WORKSPACE/refined
 #                       --stats_path WORKSPACE/refine_stats.json
 # then `tiepoint model_stats` of sparse/0 and of refined.
 #
-# Usage: colmap_scripts/pipeline.sh IMAGES WORKSPACE [-- EXTRA MATCH ARGS...]
+# Usage: colmap_scripts/pipeline.sh [--mapper colmap|pycolmap|pycolmap-global] IMAGES WORKSPACE
+#            [-- EXTRA MATCH ARGS...]
 #   IMAGES     folder of images
 #   WORKSPACE  output folder (created). A WORKSPACE that already holds database.db,
 #              sparse/ or refined/ is refused: nothing there is ever overwritten.
 #   after --    passed to `tiepoint match` as they are, e.g.
 #              -- --single_camera --tracks grid:4 --max_image_size 1024
 #              -- --cache_path OTHER.db.tiepoint   (reuse a match store: no network run)
-# Options: -h, --help   this text.
+# Options:
+#   --mapper colmap           Debian's COLMAP 3.8 `colmap mapper` (the default)
+#   --mapper pycolmap         pycolmap.incremental_mapping (COLMAP 4's incremental mapper)
+#   --mapper pycolmap-global  pycolmap.global_mapping (COLMAP 4's global mapper)
+#            Both pycolmap mappers run in the cached venv of colmap_scripts/pycolmap_venv.sh
+#            (setup.sh --with-pycolmap makes it; else it is made on first use, from PyPI).
+#            COLMAP 4 upgrades the schema of a database it opens: they map a copy, and
+#            WORKSPACE/database.db stays a COLMAP 3.8 database (refine reads it).
+#   --from_database DB        no matching: map a copy of the tiepoint database DB
+#            (copied to WORKSPACE/database.db; DB is only read), e.g. to map one
+#            database with each mapper. No match args after -- then.
+#   -h, --help   this text.
 # Environment:
 #   TIEPOINT_BIN   tiepoint binary (default target/release/tiepoint beside this script)
 #   COLMAP         colmap binary (default colmap on PATH)
-#   MAPPER_ARGS    extra `colmap mapper` options, appended (later ones win)
+#   PYCOLMAP_PYTHON  python with pycolmap 4.2.1 (default: the cached venv's)
+#   MAPPER_ARGS    extra mapper options, appended (later ones win): `colmap mapper`
+#                  options, or for the pycolmap mappers pycolmap_mapper.py's
+#                  `--set NAME=VALUE` (e.g. --set mapper.init_min_num_inliers=50)
 #   SKIP_REFINE=1  stop after the mapper
 # Exit codes: 0 done; 1 finished but incomplete (match skipped inputs, or the mapper
 # built more than one model); 2 failed; 3 the mapper ran but built no model (no
@@ -37,6 +54,8 @@
 #                                        are compared on
 #   --Mapper.ba_refine_principal_point 0 the principal point stays at the centre
 #   --Mapper.extract_colors 0            no colour pass over the images (time only)
+# The pycolmap mappers get the same four where COLMAP 4 has them (see
+# pycolmap_mapper.py --help; the global mapper has no colour switch).
 # Dense matches give several times SIFT's 3D points, so the mapper's bundle
 # adjustments take longer than with SIFT; COLMAP's iteration limits bound them.
 set -euo pipefail
@@ -47,12 +66,34 @@ usage() {
 
 images=""
 workspace=""
+mapper=colmap
+from_database=""
 match_extra=()
 while [[ $# -gt 0 ]]; do
     case "$1" in
         -h | --help)
             usage
             exit 0
+            ;;
+        --mapper)
+            if [[ $# -lt 2 ]]; then
+                echo "pipeline.sh: --mapper needs a value: colmap, pycolmap or pycolmap-global" >&2
+                exit 2
+            fi
+            mapper=$2
+            shift 2
+            ;;
+        --mapper=*)
+            mapper=${1#--mapper=}
+            shift
+            ;;
+        --from_database)
+            if [[ $# -lt 2 ]]; then
+                echo "pipeline.sh: --from_database needs a database path" >&2
+                exit 2
+            fi
+            from_database=$2
+            shift 2
             ;;
         --)
             shift
@@ -77,9 +118,16 @@ while [[ $# -gt 0 ]]; do
     esac
 done
 if [[ -z $images || -z $workspace ]]; then
-    echo "usage: colmap_scripts/pipeline.sh IMAGES WORKSPACE [-- EXTRA MATCH ARGS...] (--help)" >&2
+    echo "usage: colmap_scripts/pipeline.sh [--mapper colmap|pycolmap|pycolmap-global] IMAGES WORKSPACE [-- EXTRA MATCH ARGS...] (--help)" >&2
     exit 2
 fi
+case "$mapper" in
+    colmap | pycolmap | pycolmap-global) ;;
+    *)
+        echo "pipeline.sh: unknown mapper '$mapper' (colmap, pycolmap or pycolmap-global)" >&2
+        exit 2
+        ;;
+esac
 
 script_dir=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 tiepoint_bin=${TIEPOINT_BIN:-$script_dir/../target/release/tiepoint}
@@ -90,11 +138,26 @@ if [[ ! -d $images ]]; then
     echo "pipeline.sh: image folder $images does not exist" >&2
     exit 2
 fi
+if [[ -n $from_database ]]; then
+    if [[ ! -f $from_database ]]; then
+        echo "pipeline.sh: database $from_database does not exist" >&2
+        exit 2
+    fi
+    # A closed database has no write-ahead log left: a plain copy is then complete.
+    if [[ -s $from_database-wal ]]; then
+        echo "pipeline.sh: $from_database has a write-ahead log ($from_database-wal): is it open in another program? Close it first" >&2
+        exit 2
+    fi
+    if [[ ${#match_extra[@]} -gt 0 ]]; then
+        echo "pipeline.sh: match args after -- do nothing with --from_database (nothing is matched)" >&2
+        exit 2
+    fi
+fi
 if [[ ! -x $tiepoint_bin ]]; then
     echo "pipeline.sh: tiepoint binary $tiepoint_bin not found (cargo build --release, or set TIEPOINT_BIN)" >&2
     exit 2
 fi
-if ! command -v "$colmap_bin" >/dev/null 2>&1; then
+if [[ $mapper == colmap ]] && ! command -v "$colmap_bin" >/dev/null 2>&1; then
     echo "pipeline.sh: colmap binary '$colmap_bin' not found (apt-get install -y colmap, or set COLMAP)" >&2
     exit 2
 fi
@@ -107,6 +170,14 @@ for existing in "$database" "$sparse" "$refined"; do
         exit 2
     fi
 done
+if [[ $mapper != colmap ]]; then
+    if [[ -n ${PYCOLMAP_PYTHON:-} ]]; then
+        pycolmap_python=$PYCOLMAP_PYTHON
+    elif ! pycolmap_python=$(bash "$script_dir/pycolmap_venv.sh"); then
+        echo "pipeline.sh: no python with pycolmap 4.2.1 (bash colmap_scripts/setup.sh --with-pycolmap, or set PYCOLMAP_PYTHON)" >&2
+        exit 2
+    fi
+fi
 mkdir -p "$workspace"
 images=$(cd "$images" && pwd)
 log=$workspace/pipeline.log
@@ -120,43 +191,73 @@ seconds_since() {
 echo "== tiepoint pipeline: $images -> $workspace (log $log)"
 total_start=$(date +%s.%N)
 
-# 1. match
+# 1. match (or the copy of --from_database)
 start=$(date +%s.%N)
-set +e
-"$tiepoint_bin" match --database_path "$database" --image_path "$images" \
-    --stats_path "$workspace/match_stats.json" "${match_extra[@]}" 2>&1 | tee -a "$log"
-rc=${PIPESTATUS[0]}
-set -e
-if [[ $rc -eq 1 ]]; then
-    echo "pipeline.sh: tiepoint match skipped some inputs (named above); continuing" >&2
-    incomplete=1
-elif [[ $rc -ne 0 ]]; then
-    echo "pipeline.sh: tiepoint match failed (exit $rc); see $log" >&2
-    exit 2
+if [[ -n $from_database ]]; then
+    cp "$from_database" "$database"
+    echo "copied $from_database to $database (no matching)" | tee -a "$log"
+else
+    set +e
+    "$tiepoint_bin" match --database_path "$database" --image_path "$images" \
+        --stats_path "$workspace/match_stats.json" "${match_extra[@]}" 2>&1 | tee -a "$log"
+    rc=${PIPESTATUS[0]}
+    set -e
+    if [[ $rc -eq 1 ]]; then
+        echo "pipeline.sh: tiepoint match skipped some inputs (named above); continuing" >&2
+        incomplete=1
+    elif [[ $rc -ne 0 ]]; then
+        echo "pipeline.sh: tiepoint match failed (exit $rc); see $log" >&2
+        exit 2
+    fi
 fi
 match_s=$(seconds_since "$start")
 echo "time match:  $match_s s"
 
 # 2. mapper
-mkdir -p "$sparse"
 start=$(date +%s.%N)
-# shellcheck disable=SC2086
-if ! "$colmap_bin" mapper --database_path "$database" --image_path "$images" \
-    --output_path "$sparse" \
-    --Mapper.min_num_matches 15 \
-    --Mapper.tri_ignore_two_view_tracks 1 \
-    --Mapper.ba_refine_principal_point 0 \
-    --Mapper.extract_colors 0 \
-    ${MAPPER_ARGS:-} >>"$log" 2>&1; then
-    if grep -q "No good initial image pair found" "$log"; then
-        echo "time mapper: $(seconds_since "$start") s"
-        echo "pipeline.sh: colmap mapper found no initial image pair: no model (the matches do not form tracks it can start from); see $log" >&2
-        exit 3
-    fi
-    echo "pipeline.sh: colmap mapper failed; last lines of $log:" >&2
-    tail -n 20 "$log" >&2
-    exit 2
-fi
+case "$mapper" in
+    colmap)
+        mkdir -p "$sparse"
+        # shellcheck disable=SC2086
+        if ! "$colmap_bin" mapper --database_path "$database" --image_path "$images" \
+            --output_path "$sparse" \
+            --Mapper.min_num_matches 15 \
+            --Mapper.tri_ignore_two_view_tracks 1 \
+            --Mapper.ba_refine_principal_point 0 \
+            --Mapper.extract_colors 0 \
+            ${MAPPER_ARGS:-} >>"$log" 2>&1; then
+            if grep -q "No good initial image pair found" "$log"; then
+                echo "time mapper: $(seconds_since "$start") s"
+                echo "pipeline.sh: colmap mapper found no initial image pair: no model (the matches do not form tracks it can start from); see $log" >&2
+                exit 3
+            fi
+            echo "pipeline.sh: colmap mapper failed; last lines of $log:" >&2
+            tail -n 20 "$log" >&2
+            exit 2
+        fi
+        ;;
+    pycolmap | pycolmap-global)
+        kind=incremental
+        [[ $mapper == pycolmap-global ]] && kind=global
+        set +e
+        # shellcheck disable=SC2086
+        "$pycolmap_python" "$script_dir/pycolmap_mapper.py" "$kind" \
+            --database_path "$database" --image_path "$images" --output_path "$sparse" \
+            ${MAPPER_ARGS:-} >>"$log" 2>&1
+        rc=$?
+        set -e
+        if [[ $rc -eq 3 ]]; then
+            echo "time mapper: $(seconds_since "$start") s"
+            echo "pipeline.sh: pycolmap's $kind mapper built no model; see $log" >&2
+            exit 3
+        elif [[ $rc -ne 0 ]]; then
+            echo "pipeline.sh: pycolmap's $kind mapper failed; last lines of $log:" >&2
+            tail -n 20 "$log" >&2
+            exit 2
+        fi
+        grep -E "^(model [0-9]+:|pycolmap .* mapper:)" "$log" || true
+        ;;
+esac
 mapper_s=$(seconds_since "$start")
 echo "time mapper: $mapper_s s"
 if [[ ! -d $sparse/0 ]]; then

@@ -1,7 +1,9 @@
 //! `colmap_scripts/pipeline.sh` and `colmap_scripts/strecha_table.sh`: help, usage
-//! errors, and the refusal to touch an existing workspace (the database is left byte
-//! for byte as it was). The full runs need real data and take minutes; they are not
-//! part of the default tests (run the scripts themselves).
+//! errors (an unknown `--mapper` included), and the refusal to touch an existing
+//! workspace (the database is left byte for byte as it was). The full runs need real
+//! data and take minutes; they are not part of the default tests (run the scripts
+//! themselves; `pycolmap_mappers` runs `pipeline.sh --mapper pycolmap-global` on a
+//! small rendered scene).
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -33,7 +35,9 @@ fn pipeline_help_and_usage_errors() {
     let (out, _) = text(&o);
     assert_eq!(o.status.code(), Some(0));
     assert!(
-        out.contains("Usage: colmap_scripts/pipeline.sh IMAGES WORKSPACE"),
+        out.contains(
+            "Usage: colmap_scripts/pipeline.sh [--mapper colmap|pycolmap|pycolmap-global] IMAGES WORKSPACE"
+        ),
         "{out}"
     );
     assert!(out.contains("tri_ignore_two_view_tracks"), "{out}");
@@ -53,6 +57,28 @@ fn pipeline_help_and_usage_errors() {
         !dir.path().join("ws").exists(),
         "a failed start created the workspace"
     );
+
+    // A mapper that does not exist, or none named, is refused before anything runs.
+    let images = dir.path().join("images");
+    std::fs::create_dir_all(&images).unwrap();
+    for args in [
+        vec![
+            Path::new("--mapper"),
+            Path::new("glomap"),
+            &images,
+            &dir.path().join("ws"),
+        ],
+        vec![&images, &dir.path().join("ws"), Path::new("--mapper")],
+    ] {
+        let o = run("pipeline.sh", &args);
+        let (_, err) = text(&o);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("colmap, pycolmap or pycolmap-global"), "{err}");
+        assert!(
+            !dir.path().join("ws").exists(),
+            "{args:?} created the workspace"
+        );
+    }
 }
 
 #[test]
