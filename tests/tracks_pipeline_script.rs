@@ -1,9 +1,9 @@
 //! `colmap_scripts/pipeline.sh` and `colmap_scripts/strecha_table.sh`: help, usage
-//! errors (an unknown `--mapper` included), and the refusal to touch an existing
-//! workspace (the database is left byte for byte as it was). The full runs need real
-//! data and take minutes; they are not part of the default tests (run the scripts
-//! themselves; `pycolmap_mappers` runs `pipeline.sh --mapper pycolmap-global` on a
-//! small rendered scene).
+//! errors (an unknown `--mapper`, a missing `--from_database` included), and the
+//! refusal to touch an existing workspace (the database is left byte for byte as it
+//! was). The full runs need real data and take minutes; they are not part of the
+//! default tests (run the scripts themselves; `pycolmap_mappers` runs `pipeline.sh
+//! --mapper pycolmap` on a small rendered scene).
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -79,6 +79,42 @@ fn pipeline_help_and_usage_errors() {
             "{args:?} created the workspace"
         );
     }
+
+    // --from_database: a missing database is named; match args are refused with it.
+    let no_db = dir.path().join("no_such.db");
+    let o = run(
+        "pipeline.sh",
+        &[
+            Path::new("--from_database"),
+            &no_db,
+            &images,
+            &dir.path().join("ws"),
+        ],
+    );
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&format!("{} does not exist", no_db.display())),
+        "{err}"
+    );
+    let db = dir.path().join("tiepoint.db");
+    std::fs::write(&db, b"a database").unwrap();
+    let o = run(
+        "pipeline.sh",
+        &[
+            Path::new("--from_database"),
+            &db,
+            &images,
+            &dir.path().join("ws"),
+            Path::new("--"),
+            Path::new("--single_camera"),
+        ],
+    );
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("nothing is matched"), "{err}");
+    assert!(!dir.path().join("ws").exists());
+    assert_eq!(std::fs::read(&db).unwrap(), b"a database");
 }
 
 #[test]
