@@ -34,9 +34,10 @@
 #   TIEPOINT_BIN   tiepoint binary (default target/release/tiepoint beside this script)
 #   COLMAP         colmap binary (default colmap on PATH)
 #   PYCOLMAP_PYTHON  python with pycolmap 4.2.1 (default: the cached venv's)
-#   MAPPER_ARGS    extra mapper options, appended (later ones win): `colmap mapper`
-#                  options, or for the pycolmap mappers pycolmap_mapper.py's
-#                  `--set NAME=VALUE` (e.g. --set mapper.init_min_num_inliers=50)
+#   MAPPER_ARGS    extra mapper options, appended: `colmap mapper` options (one of
+#                  the four below named there replaces this script's value), or
+#                  for the pycolmap mappers pycolmap_mapper.py's `--set NAME=VALUE`
+#                  (e.g. --set mapper.init_min_num_inliers=50)
 #   SKIP_REFINE=1  stop after the mapper
 # Exit codes: 0 done; 1 finished but incomplete (match skipped inputs, or the mapper
 # built more than one model); 2 failed; 3 the mapper ran but built no model (no
@@ -218,14 +219,18 @@ start=$(date +%s.%N)
 case "$mapper" in
     colmap)
         mkdir -p "$sparse"
+        # COLMAP 3.8 refuses an option given twice: one MAPPER_ARGS names replaces ours.
+        defaults=()
+        for option in "--Mapper.min_num_matches 15" "--Mapper.tri_ignore_two_view_tracks 1" \
+            "--Mapper.ba_refine_principal_point 0" "--Mapper.extract_colors 0"; do
+            if [[ " ${MAPPER_ARGS:-} " != *" ${option%% *} "* ]]; then
+                read -r -a pair <<<"$option"
+                defaults+=("${pair[@]}")
+            fi
+        done
         # shellcheck disable=SC2086
         if ! "$colmap_bin" mapper --database_path "$database" --image_path "$images" \
-            --output_path "$sparse" \
-            --Mapper.min_num_matches 15 \
-            --Mapper.tri_ignore_two_view_tracks 1 \
-            --Mapper.ba_refine_principal_point 0 \
-            --Mapper.extract_colors 0 \
-            ${MAPPER_ARGS:-} >>"$log" 2>&1; then
+            --output_path "$sparse" "${defaults[@]}" ${MAPPER_ARGS:-} >>"$log" 2>&1; then
             if grep -q "No good initial image pair found" "$log"; then
                 echo "time mapper: $(seconds_since "$start") s"
                 echo "pipeline.sh: colmap mapper found no initial image pair: no model (the matches do not form tracks it can start from); see $log" >&2
