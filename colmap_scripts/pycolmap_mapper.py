@@ -94,6 +94,22 @@ def copy_database(source, target):
         missing = {"cameras", "images", "keypoints", "matches", "two_view_geometries"} - tables
         if missing:
             fail(f"{source} is not a COLMAP database (no table {', '.join(sorted(missing))})")
+        if "frame_data" in tables:
+            # A 3.12+ database: COLMAP 4 upgrades a 3.8 one with a frame per image, but
+            # here an image without one (e.g. added by tiepoint) stops its mappers.
+            check = src or sqlite3.connect(f"file:{source}?mode=ro&immutable=1", uri=True)
+            try:
+                frameless = [r[0] for r in check.execute(
+                    "SELECT name FROM images WHERE image_id NOT IN "
+                    "(SELECT data_id FROM frame_data WHERE sensor_type = 0) ORDER BY name")]
+            finally:
+                if src is None:
+                    check.close()
+            if frameless:
+                shown = ", ".join(frameless[:5]) + (f" and {len(frameless) - 5} more" if len(frameless) > 5 else "")
+                fail(f"{source}: {len(frameless)} images have no frame, which COLMAP 4's mappers "
+                     f"need: {shown} (import every image with COLMAP 4 first, e.g. "
+                     f"pycolmap.import_images, then run tiepoint match)")
         if src is None:
             shutil.copyfile(source, target)
         else:

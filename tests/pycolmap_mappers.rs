@@ -9,7 +9,8 @@
 //!   rigs, frames, and a pose prior per image; no keypoints): `tiepoint match` writes
 //!   keypoints, matches and two-view geometries into it and leaves the rigs, frames
 //!   and pose priors as they were, and pycolmap's incremental mapper registers every
-//!   image from it, poses checked against the ground truth;
+//!   image from it, poses checked against the ground truth; images tiepoint adds to
+//!   such a database have no frame, and `pycolmap_mapper.py` refuses it naming them;
 //! - `colmap_scripts/pipeline.sh --mapper pycolmap` on that rendered scene: match,
 //!   the incremental mapper on a copy, `tiepoint refine` with patch track refinement
 //!   on its model; every image registered, poses checked before and after refinement.
@@ -370,6 +371,50 @@ fn tiepoint_matches_into_a_database_pycolmap_created_and_pycolmap_maps_it() {
     let report = evaluate_only_model(&sparse, &gt, n);
     // The cameras stand 45 m up; a wrong model is metres and tens of degrees off.
     assert_poses(&report, "incremental, COLMAP 4 database", 0.6, 1.5);
+
+    // Images tiepoint adds to a COLMAP 4 database get no frame, which COLMAP 4's
+    // mappers need: pycolmap_mapper.py names them instead of failing inside COLMAP.
+    let partial = dir.path().join("partial.db");
+    let subset = dir.path().join("subset");
+    let names: Vec<&String> = truth.cameras.keys().collect();
+    for name in &names[..n - 2] {
+        let to = subset.join(name.as_str());
+        std::fs::create_dir_all(to.parent().expect("folder")).expect("mkdir");
+        std::fs::copy(images.join(name.as_str()), &to).expect("copy");
+    }
+    std::fs::write(
+        &request,
+        serde_json::json!({"database": s(&partial), "images": s(&subset), "centres": centres})
+            .to_string(),
+    )
+    .expect("request");
+    let made = Command::new(&python)
+        .arg(&creator)
+        .arg(&request)
+        .output()
+        .expect("spawning python");
+    assert!(made.status.success(), "{}", output_text(&made));
+    tiepoint_ok(&[
+        "match",
+        "--database_path",
+        s(&partial),
+        "--image_path",
+        s(&images),
+    ]);
+    let out = dir.path().join("sparse_partial");
+    let run = Command::new(&python)
+        .arg(script("pycolmap_mapper.py"))
+        .args(["incremental", "--database_path", s(&partial)])
+        .args(["--image_path", s(&images), "--output_path", s(&out)])
+        .output()
+        .expect("spawning python");
+    let text = output_text(&run);
+    assert_eq!(run.status.code(), Some(2), "{text}");
+    assert!(text.contains("2 images have no frame"), "{text}");
+    for name in &names[n - 2..] {
+        assert!(text.contains(name.as_str()), "{name} not named: {text}");
+    }
+    assert!(!out.exists(), "the refused run made {}", out.display());
 }
 
 #[test]
