@@ -37,7 +37,7 @@ use serde::Serialize;
 use crate::colmap::Reconstruction;
 
 use super::ba::residuals::reprojection_residual;
-use super::ba::{bundle_adjust, solve, BaError, BaOptions, BaProblem, Gauge, PoseFreedom};
+use super::ba::{solve, BaError, BaOptions, BaProblem, Gauge, PoseFreedom};
 
 /// A richer candidate must lower the mean held-out cost per point by this many
 /// standard errors: a one-sided test at 2.5 % (the normal quantile 1.96), so that
@@ -194,9 +194,11 @@ fn with_fold(rec: &Reconstruction, fold: usize) -> Reconstruction {
 }
 
 /// Held-out cost and squared residual sum per point id, of the points of `held`
-/// after re-estimating them with `held`'s cameras constant.
+/// after re-estimating them with the cameras of the solved problem `fit` held
+/// constant; and the iterations that took.
 fn held_out_costs(
     held: &Reconstruction,
+    fit: &BaProblem,
     options: &BaOptions,
 ) -> Result<(PointCosts, usize), BaError> {
     let point_options = BaOptions {
@@ -206,8 +208,27 @@ fn held_out_costs(
         ..options.clone()
     };
     let mut problem = BaProblem::from_reconstruction(held, &point_options)?;
-    for image in &mut problem.images {
+    let fit_images: HashMap<u32, usize> = fit
+        .images
+        .iter()
+        .enumerate()
+        .map(|(i, block)| (block.image_id, i))
+        .collect();
+    for (i, image) in problem.images.iter_mut().enumerate() {
         image.freedom = PoseFreedom::Fixed;
+        if let Some(&f) = fit_images.get(&image.image_id) {
+            problem.state.rotations[i] = fit.state.rotations[f];
+            problem.state.translations[i] = fit.state.translations[f];
+        }
+    }
+    for (c, camera) in problem.cameras.iter().enumerate() {
+        if let Some(f) = fit
+            .cameras
+            .iter()
+            .position(|b| b.camera_id == camera.camera_id)
+        {
+            problem.state.camera_params[c].clone_from(&fit.state.camera_params[f]);
+        }
     }
     let iterations = solve(&mut problem, &point_options)?.iterations;
     let rotations: Vec<Matrix3<f64>> = problem
@@ -251,10 +272,10 @@ fn held_out_costs(
 /// Per point id: held-out cost, squared residual sum and observation count.
 type PointCosts = HashMap<u64, (f64, f64, usize)>;
 
-/// Held-out figures of one candidate over both folds, and the iterations of the
-/// fits and of the held-out re-estimations.
+/// Held-out figures of one candidate over both folds (`folds[f]`: the points of
+/// fold `f`), and the iterations of the fits and of the held-out re-estimations.
 fn candidate_costs(
-    rec: &Reconstruction,
+    folds: &[Reconstruction; 2],
     base: &BaOptions,
     mode: IntrinsicsMode,
 ) -> Result<(PointCosts, [usize; 2], [usize; 2]), BaError> {
@@ -267,17 +288,9 @@ fn candidate_costs(
     let mut all = HashMap::new();
     let (mut fit_iterations, mut held_iterations) = ([0; 2], [0; 2]);
     for held_fold in 0..2 {
-        let mut fit = with_fold(rec, 1 - held_fold);
-        fit_iterations[held_fold] = bundle_adjust(&mut fit, &fit_options)?.iterations;
-        let mut held = with_fold(rec, held_fold);
-        held.cameras = fit.cameras.clone();
-        for (id, image) in held.images.iter_mut() {
-            if let Some(fitted) = fit.images.get(id) {
-                image.qvec = fitted.qvec;
-                image.tvec = fitted.tvec;
-            }
-        }
-        let (costs, iterations) = held_out_costs(&held, base)?;
+        let mut fit = BaProblem::from_reconstruction(&folds[1 - held_fold], &fit_options)?;
+        fit_iterations[held_fold] = solve(&mut fit, &fit_options)?.iterations;
+        let (costs, iterations) = held_out_costs(&folds[held_fold], &fit, base)?;
         held_iterations[held_fold] = iterations;
         all.extend(costs);
     }
@@ -295,11 +308,13 @@ pub fn choose_intrinsics(
     let start = Instant::now();
     let subsampled = subsample(rec, MAX_POINTS);
     let rec = subsampled.as_ref().unwrap_or(rec);
+    // The folds are built once; every candidate fits and scores the same two.
+    let folds = [with_fold(rec, 0), with_fold(rec, 1)];
     let mut costs = Vec::new();
     let mut iterations = Vec::new();
     for mode in LADDER {
         progress(&format!("cross-validating intrinsics '{}'", mode.name()));
-        let (c, fit, held) = candidate_costs(rec, base, mode)?;
+        let (c, fit, held) = candidate_costs(&folds, base, mode)?;
         costs.push(c);
         iterations.push((fit, held));
     }

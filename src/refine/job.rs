@@ -136,8 +136,8 @@ pub fn run_refine_job(
         check_image_sizes(&rec, &options.image_path)?;
     }
     let mut refine_options = options.refine.clone();
-    let decision = match options.intrinsics.flags() {
-        Some(_) => None,
+    let (focal, principal_point, decision) = match options.intrinsics.flags() {
+        Some((focal, principal_point)) => (focal, principal_point, None),
         None => {
             let decision = choose_intrinsics(&rec, &refine_options.ba, &mut |line: &str| {
                 progress(&format!("intrinsics auto: {line}"))
@@ -146,12 +146,12 @@ pub fn run_refine_job(
             for line in decision.lines() {
                 progress(&format!("intrinsics auto: {line}"));
             }
-            Some(decision)
+            (
+                decision.refine_intrinsics,
+                decision.refine_principal_point,
+                Some(decision),
+            )
         }
-    };
-    let (focal, principal_point) = match &decision {
-        Some(d) => (d.refine_intrinsics, d.refine_principal_point),
-        None => options.intrinsics.flags().unwrap_or((false, false)),
     };
     refine_options.ba.refine_intrinsics = focal;
     refine_options.ba.refine_principal_point = principal_point;
