@@ -792,7 +792,7 @@ fn write_pairs(
     let stats = TrackStats::new(options.tracks, &tracked, &summary);
     eprintln!("{stats}\n  strategy time:        {tracks_s:.2} s");
     if let Some(path) = &options.stats_path {
-        let json = with_stage_seconds(&stats.to_json(), times.to_json(started.elapsed()));
+        let json = with_stage_seconds(&stats, times.to_json(started.elapsed()));
         write_bytes_atomically(path, json.as_bytes()).map_err(|source| {
             MatchJobError::WriteStats {
                 path: path.clone(),
@@ -803,19 +803,17 @@ fn write_pairs(
     Ok(())
 }
 
-/// The statistics JSON `stats` with the key `stage_seconds` added (the wall time by
-/// stage up to writing it); `stats` unchanged when it is not a JSON object.
-fn with_stage_seconds(stats: &str, stages: serde_json::Value) -> String {
-    match serde_json::from_str::<serde_json::Value>(stats) {
-        Ok(serde_json::Value::Object(mut map)) => {
-            map.insert("stage_seconds".into(), stages);
-            let mut out = serde_json::to_string_pretty(&serde_json::Value::Object(map))
-                .unwrap_or_else(|_| stats.to_string());
-            out.push('\n');
-            out
-        }
-        _ => stats.to_string(),
+/// The statistics `stats` as JSON with the key `stage_seconds` added (the wall
+/// time by stage up to writing it).
+fn with_stage_seconds(stats: &TrackStats, stages: serde_json::Value) -> String {
+    let mut value = serde_json::to_value(stats).unwrap_or_default();
+    if let serde_json::Value::Object(map) = &mut value {
+        map.insert("stage_seconds".into(), stages);
     }
+    // A map of numbers and strings always serialises.
+    let mut out = serde_json::to_string_pretty(&value).unwrap_or_default();
+    out.push('\n');
+    out
 }
 
 /// Lets COLMAP verify `pairs`, whose raw matches are in the database and whose

@@ -65,7 +65,7 @@ impl Stage {
 /// Accumulated wall time per stage (shared across threads).
 #[derive(Debug, Default)]
 pub struct StageTimes {
-    nanos: [AtomicU64; 11],
+    nanos: [AtomicU64; Stage::ALL.len()],
 }
 
 impl StageTimes {
