@@ -59,9 +59,12 @@ JSON keys (one object, stable):
     auc_20, matching_accuracy (correct / all correspondences, null if none),
     mean_pair_precision (mean of per-pair fractions, null if none),
     num_correspondences, initial_matches (matches rows), inliers (two_view_geometries
-    rows), inliers_per_pair, inliers_per_matching_pair, failed_pairs
+    rows), inliers_per_pair, inliers_per_matching_pair, failed_pairs, wrong_pairs
+    (pairs whose median_epipolar_px is over 4 px: matched on the wrong structure)
   pairs: [{image1, image2, num_correspondences, num_correct, num_ransac_inliers,
     rotation_error_deg, translation_error_deg (null when failed), pose_error_deg,
+    median_epipolar_px (median over the correspondences of the mean distance, in
+    pixels, of each keypoint to the other's GT epipolar line; null if none),
     initial_matches, inliers}]
 Exit codes: 0 done; 1 done, some database images had no GT (named on stderr); 2 failed.")]
 pub struct PairsArgs {

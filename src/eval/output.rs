@@ -9,6 +9,7 @@ use super::cloud::CloudDistance;
 use super::database_pairs::DatabasePairsReport;
 use super::gt::GroundTruth;
 use super::model::ModelEvalReport;
+use super::pair_pose::WRONG_PAIR_EPIPOLAR_PX;
 
 fn format_gt(gt: &GroundTruth) -> serde_json::Value {
     serde_json::to_value(gt.format).unwrap_or(serde_json::Value::Null)
@@ -100,12 +101,17 @@ pub fn pairs_text(report: &DatabasePairsReport, input: &PairsInput) -> String {
     let _ = writeln!(out, "Failed pairs (180 deg): {}", summary.failed_pairs);
     let _ = writeln!(
         out,
-        "image1 image2 correspondences correct ransac_inliers rot_err_deg t_err_deg pose_err_deg"
+        "Wrong pairs (median GT epipolar distance over {} px): {}",
+        WRONG_PAIR_EPIPOLAR_PX, summary.wrong_pairs
+    );
+    let _ = writeln!(
+        out,
+        "image1 image2 correspondences correct ransac_inliers rot_err_deg t_err_deg pose_err_deg median_epipolar_px"
     );
     for r in &report.results {
         let _ = writeln!(
             out,
-            "{} {} {} {} {} {} {} {:.3}",
+            "{} {} {} {} {} {} {} {:.3} {}",
             r.image1,
             r.image2,
             r.num_correspondences,
@@ -113,7 +119,8 @@ pub fn pairs_text(report: &DatabasePairsReport, input: &PairsInput) -> String {
             r.num_ransac_inliers,
             opt(r.rotation_error_deg, 3),
             opt(r.translation_error_deg, 3),
-            r.pose_error_deg
+            r.pose_error_deg,
+            opt(r.median_epipolar_px, 2)
         );
     }
     out

@@ -124,6 +124,47 @@ pub struct PairPoseResult {
     pub translation_error_deg: Option<f64>,
     /// max(rotation, translation) error, or 180° when the pose failed.
     pub pose_error_deg: f64,
+    /// Median over the correspondences of their GT epipolar distance in pixels (per
+    /// correspondence the mean of each keypoint's distance to the other's GT epipolar
+    /// line, in normalised coordinates times its image's mean focal length); `None`
+    /// without correspondences. A pair whose median is over
+    /// [`WRONG_PAIR_EPIPOLAR_PX`] was matched on the wrong structure.
+    pub median_epipolar_px: Option<f64>,
+}
+
+/// A pair whose correspondences have a median GT epipolar distance above this many
+/// pixels is wrong: a right pair's matches lie within a pixel or two of their lines,
+/// so more than half of them 4 px off means the pair's geometry is not the scene's.
+pub const WRONG_PAIR_EPIPOLAR_PX: f64 = 4.0;
+
+/// The median of [`PairPoseResult::median_epipolar_px`]'s distances for normalised
+/// correspondences under the essential matrix `e`, with focal lengths `f1`, `f2`.
+fn median_epipolar_px(
+    e: &nalgebra::Matrix3<f64>,
+    normalized1: &[Vector2<f64>],
+    normalized2: &[Vector2<f64>],
+    (f1, f2): (f64, f64),
+) -> Option<f64> {
+    let mut distances: Vec<f64> = normalized1
+        .iter()
+        .zip(normalized2)
+        .map(|(a, b)| {
+            let (h1, h2) = (a.push(1.0), b.push(1.0));
+            let (l2, l1) = (e * h1, e.transpose() * h2);
+            let r = h2.dot(&l2).abs();
+            let d = 0.5 * (r / l1.x.hypot(l1.y) * f1 + r / l2.x.hypot(l2.y) * f2);
+            if d.is_finite() {
+                d
+            } else {
+                f64::INFINITY
+            }
+        })
+        .collect();
+    if distances.is_empty() {
+        return None;
+    }
+    distances.sort_by(|a, b| a.total_cmp(b));
+    Some(distances[distances.len() / 2])
 }
 
 /// The ground-truth `cam2_from_cam1`.
@@ -212,6 +253,12 @@ pub fn evaluate_pair(
             symmetric_epipolar_distance_sq(&gt_essential, a, b) < options.epipolar_threshold
         })
         .count();
+    let median_epipolar_px = median_epipolar_px(
+        &gt_essential,
+        &normalized1,
+        &normalized2,
+        (gt1.mean_focal(), gt2.mean_focal()),
+    );
 
     let mean_focal = 0.5 * (gt1.mean_focal() + gt2.mean_focal());
     let ransac = RansacOptions {
@@ -252,6 +299,7 @@ pub fn evaluate_pair(
         rotation_error_deg,
         translation_error_deg,
         pose_error_deg,
+        median_epipolar_px,
     })
 }
 
@@ -291,6 +339,9 @@ pub struct PairsSummary {
     pub inliers_per_matching_pair: Option<f64>,
     /// Pairs whose pose estimation failed (counted 180°).
     pub failed_pairs: usize,
+    /// Pairs with correspondences whose median GT epipolar distance is over
+    /// [`WRONG_PAIR_EPIPOLAR_PX`] (matched on the wrong structure).
+    pub wrong_pairs: usize,
 }
 
 /// Summarises per-pair results (and their database counts, same order).
@@ -334,6 +385,13 @@ pub fn summarize(results: &[PairPoseResult], counts: &[PairCounts]) -> PairsSumm
         failed_pairs: results
             .iter()
             .filter(|r| r.rotation_error_deg.is_none())
+            .count(),
+        wrong_pairs: results
+            .iter()
+            .filter(|r| {
+                r.median_epipolar_px
+                    .is_some_and(|d| d > WRONG_PAIR_EPIPOLAR_PX)
+            })
             .count(),
     }
 }
