@@ -13,6 +13,7 @@ pub mod similarity;
 pub mod triangulation;
 pub mod two_view;
 pub mod verify;
+pub mod view_graph;
 
 pub use rigid3::Rigid3;
 pub use similarity::Sim3;
