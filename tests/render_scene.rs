@@ -9,8 +9,10 @@
 //!   to `gt/` (parsed here, projected with the pinhole formula and COLMAP's pixel
 //!   convention, first pixel centre at 0.5). An off-by-half-pixel convention error
 //!   or a pose written wrongly moves the edge by at least 0.5 px; the bound is 0.2 px.
-//! - `same_seed_gives_identical_bytes`: two `tiepoint synth` runs of one seed give the
-//!   same image, model and PLY bytes; another seed gives other images.
+//! - `same_seed_gives_identical_bytes`: two renders of one seed give the same image,
+//!   model and PLY bytes; another seed gives other images.
+//! - `street_level_cameras_see_facades_at_the_papers_…`: the facade GSD ratio aerial
+//!   / ground of seeds 0–5 against the paper's 1.45–2.1 (decision 180).
 //! - `the_walk_draws_again_a_street_view_two_more_views_do_not_see`: the capture
 //!   check holds on seeds 0–5, and on seed 0 it changes g02 and nothing else.
 //! - `colmap_model_converter_reads_the_gt_model`: `colmap model_converter` converts
@@ -33,18 +35,14 @@ use tiepoint::synthetic::render::{write_scene_files, RenderOptions, RenderScene}
 fn small_options(seed: u64) -> RenderOptions {
     RenderOptions {
         seed,
-        width: 160,
-        height: 120,
         supersampling: 1,
         num_aerial: 2,
         num_ground: 2,
-        aerial_focal: 160.0,
-        ground_focal: 124.0,
         surface_spacing: 1.0,
         ground_extent: 20.0,
         // Two street-level views cannot pass the capture check (two more views).
         min_supported_share: 0.0,
-        ..RenderOptions::default()
+        ..RenderOptions::scaled(160, 120)
     }
 }
 
@@ -426,12 +424,15 @@ fn footprint_distance(b: &tiepoint::synthetic::render::RenderBuilding, p: &Vecto
 }
 
 #[test]
-fn street_level_cameras_see_facades_at_about_2_to_4_times_the_aerial_detail() {
-    // The documented geometry of the default scene (render module docs, README): ground
-    // cameras on the ring road stay on the pavement, a few metres from the nearest
-    // building, and the facades near the image centres are seen with a median ground
-    // sampling distance 3-4 times finer than from the air, measured by ray casting.
-    // (The demo's requirement is 2-4x; the paper's datasets are 1.45-2.1x, Table 1.)
+fn street_level_cameras_see_facades_at_the_papers_aerial_ground_detail_ratio() {
+    // The documented geometry of the default scene (render module docs, decision
+    // 180): ground cameras on the ring road stay on the pavement, a few metres from
+    // the nearest building, and the facade ground sampling distance near the image
+    // centres, aerial over ground (medians by ray casting), has its median over seeds
+    // 0-5 within 10 % of 1.745, the geometric centre of the paper's four
+    // aerial-ground datasets (1.45-2.1x, its Table 1), and most seeds inside that
+    // range. The layout spreads the distance ratio across seeds by more than the
+    // range's width (factor 1.45), so not every seed can be inside it.
     let mut nearest = f64::INFINITY;
     let mut ratios = Vec::new();
     for seed in 0..6 {
@@ -489,8 +490,22 @@ fn street_level_cameras_see_facades_at_about_2_to_4_times_the_aerial_detail() {
         nearest >= 4.0,
         "a ground camera stands {nearest:.2} m from a building, off the pavement"
     );
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = 0.5 * (sorted[2] + sorted[3]);
+    let centre = (1.45f64 * 2.1).sqrt();
+    eprintln!("median ratio {median:.3} (paper's centre {centre:.3})");
+    assert!(
+        (median / centre - 1.0).abs() <= 0.10,
+        "median aerial/ground GSD ratio {median:.3}"
+    );
+    let inside = ratios.iter().filter(|r| (1.45..=2.1).contains(*r)).count();
+    assert!(
+        inside >= 4,
+        "{inside} of 6 seeds inside 1.45-2.1: {ratios:?}"
+    );
     for r in ratios {
-        assert!((2.5..=4.5).contains(&r), "aerial/ground GSD ratio {r:.2}");
+        assert!(r > 1.0, "aerial views finer than ground views: {r:.2}");
     }
 }
 
@@ -498,8 +513,8 @@ fn street_level_cameras_see_facades_at_about_2_to_4_times_the_aerial_detail() {
 fn the_walk_draws_again_a_street_view_two_more_views_do_not_see() {
     // The capture check (render module docs): over seeds 0-5 every street-level view
     // has at least 10 % of its facade seen well by two more views. On seed 0 without
-    // the check, g02 looks at a wall only g01 sees well (2 %); the check draws g02
-    // again and changes no other camera.
+    // the check, g02 looks at a wall few views see well (below the 10 % threshold);
+    // the check draws g02 again and changes no other camera.
     for seed in 0..6 {
         let scene = RenderScene::generate(&RenderOptions {
             seed,
@@ -526,7 +541,7 @@ fn the_walk_draws_again_a_street_view_two_more_views_do_not_see() {
         .iter()
         .position(|c| c.name == "ground/g02.png")
         .expect("g02");
-    assert!(unchecked.supported_share(g02) < 0.05);
+    assert!(unchecked.supported_share(g02) < 0.10);
     assert!(checked.supported_share(g02) >= 0.10);
     for (i, (a, b)) in unchecked.cameras.iter().zip(&checked.cameras).enumerate() {
         assert_eq!(a.name, b.name);

@@ -26,10 +26,15 @@
 //!   is drawn again, as a photographer at a corner steps back or turns. The check uses
 //!   the geometry only, no image and no matcher. Each redraw has a generator of its
 //!   own, so nothing else in the scene changes.
-//!   The ground sampling distance on the facades is about 2 cm for ground images and
-//!   7–8 cm for aerial ones, 3.1–4.1x apart: wider than the paper's datasets, kept
-//!   because the lenses that close the gap made the demo register fewer images (see
-//!   docs/decisions/001-rendered-scene-capture-and-lenses.md).
+//! - Lenses, fixed to the paper's capture (docs/decisions/180-scene-fixed-to-paper-capture.md):
+//!   the ground camera has a horizontal field of view of 72° (focal
+//!   `(width / 2) / tan(36°)`, 550.6 px at 800 px: the 16 mm lens on APS-C of two of
+//!   the paper's datasets); the aerial focal is that times [`AERIAL_OVER_GROUND_FOCAL`],
+//!   chosen from the facade ground sampling distance `GSD = distance / focal` so that
+//!   the median over seeds 0–5 of the facade GSD ratio aerial / ground is 1.75, the
+//!   geometric centre of the paper's 1.45–2.1 (about 1,607 px, 28° at 800 px). Both
+//!   focals scale with the width ([`RenderOptions::scaled`]), so a smaller render has
+//!   the same horizontal fields of view.
 //! - Shading: a sun (seeded azimuth, 50° elevation) with cast shadows plus ambient
 //!   light; the sky is a gradient. 8-bit output with gamma 2.2; images are PNG.
 //! - Everything depends only on the seed and the options; pixels are independent,
@@ -114,23 +119,52 @@ pub struct RenderOptions {
     pub min_supported_share: f64,
 }
 
+/// Horizontal field of view of the ground camera (degrees): the 16 mm lens on APS-C
+/// (23.5 mm wide: 2 atan(11.75 / 16) = 72.6°) of two of the paper's datasets.
+pub const GROUND_FOV_DEG: f64 = 72.0;
+
+/// Aerial focal over ground focal: `GSD = distance / focal`, so the facade GSD ratio
+/// aerial / ground is `(D_a / D_g) / (f_a / f_g)`. With `D_a / D_g` = 5.09 (the median
+/// over seeds 0–5 of the median facade distance seen from the air over that from the
+/// street, ray cast on this scene's geometry) and the target ratio 1.745 (the
+/// geometric centre sqrt(1.45 * 2.1) of the paper's four datasets),
+/// `f_a / f_g = 5.09 / 1.745` (decision 180).
+pub const AERIAL_OVER_GROUND_FOCAL: f64 = 5.09 / 1.745;
+
+/// Focal length (pixels) giving a horizontal field of view of `fov_deg` on an image
+/// `width` pixels wide (pinhole): `(width / 2) / tan(fov / 2)`.
+pub fn focal_for_fov(width: u32, fov_deg: f64) -> f64 {
+    0.5 * f64::from(width) / (0.5 * fov_deg.to_radians()).tan()
+}
+
 impl Default for RenderOptions {
+    /// The demo's scene: 800x600, 10 aerial and 14 street-level images.
     fn default() -> Self {
+        RenderOptions::scaled(800, 600)
+    }
+}
+
+impl RenderOptions {
+    /// The demo's scene rendered at `width x height`: both focal lengths scale with
+    /// the width, so the horizontal fields of view (72° ground, 28° aerial) stay;
+    /// the vertical ones follow the aspect ratio.
+    pub fn scaled(width: u32, height: u32) -> Self {
+        let ground_focal = focal_for_fov(width, GROUND_FOV_DEG);
         RenderOptions {
             seed: 0,
-            width: 800,
-            height: 600,
+            width,
+            height,
             supersampling: 3,
             num_aerial: 10,
             aerial_altitude: 45.0,
             aerial_tilt_deg: 45.0,
             aerial_max_roll_deg: 60.0,
-            aerial_focal: 800.0,
+            aerial_focal: ground_focal * AERIAL_OVER_GROUND_FOCAL,
             num_ground: 14,
             ground_arc_deg: 210.0,
             ground_ring_radius: 31.0,
             ground_camera_height: 1.7,
-            ground_focal: 620.0,
+            ground_focal,
             surface_spacing: 0.25,
             ground_extent: 60.0,
             min_supported_share: 0.10,
@@ -356,7 +390,7 @@ pub struct RenderScene {
 
 /// Camera rotation looking along `forward` with image "up" towards world `z`, rolled
 /// by `roll` radians about the optical axis. Returns `cam_from_world`'s rotation.
-fn look_rotation(forward: &Vector3<f64>, roll: f64) -> Matrix3<f64> {
+pub(crate) fn look_rotation(forward: &Vector3<f64>, roll: f64) -> Matrix3<f64> {
     let z = forward.normalize();
     let up = Vector3::z();
     let x = z.cross(&up).normalize();
@@ -797,39 +831,11 @@ impl RenderScene {
 
     /// Renders the image of camera `index` as 8-bit RGB rows (top row first).
     pub fn render(&self, index: usize) -> image::RgbImage {
-        let cam = &self.cameras[index];
-        let n = self.options.supersampling;
-        let origin = cam.center_in_world();
-        let pixel_angle = 1.0 / (cam.focal * f64::from(n));
-        let (w, h) = (cam.width, cam.height);
-        let rows: Vec<Vec<u8>> = (0..h)
-            .into_par_iter()
-            .map(|row| {
-                let mut out = Vec::with_capacity(3 * w as usize);
-                for col in 0..w {
-                    let mut acc = [0.0; 3];
-                    for sy in 0..n {
-                        for sx in 0..n {
-                            let x = f64::from(col) + (f64::from(sx) + 0.5) / f64::from(n);
-                            let y = f64::from(row) + (f64::from(sy) + 0.5) / f64::from(n);
-                            let dir = cam.ray_in_world(x, y);
-                            let c = self.shade(&origin, &dir, pixel_angle);
-                            for k in 0..3 {
-                                acc[k] += c[k];
-                            }
-                        }
-                    }
-                    let norm = 1.0 / f64::from(n * n);
-                    for a in acc {
-                        out.push(encode_channel(a * norm));
-                    }
-                }
-                out
-            })
-            .collect();
-        let data: Vec<u8> = rows.into_iter().flatten().collect();
-        // Length is width * height * 3 by construction.
-        image::RgbImage::from_raw(w, h, data).unwrap_or_else(|| image::RgbImage::new(w, h))
+        render_image(
+            &self.cameras[index],
+            self.options.supersampling,
+            |origin, dir, pixel_angle| self.shade(origin, dir, pixel_angle),
+        )
     }
 
     /// The ground truth as a COLMAP model: camera 1 (aerial) and 2 (ground), PINHOLE,
@@ -961,8 +967,50 @@ impl RenderScene {
     }
 }
 
+/// Renders camera `cam` with `n x n` rays per pixel: `shade(origin, dir, pixel_angle)`
+/// gives the linear colour along a unit ray whose samples are `pixel_angle` radians
+/// apart; the mean of a pixel's samples is encoded with gamma 2.2. Rows run in
+/// parallel; each pixel depends only on its own rays, so the bytes do not depend on
+/// the order.
+pub(crate) fn render_image(
+    cam: &RenderCamera,
+    n: u32,
+    shade: impl Fn(&Vector3<f64>, &Vector3<f64>, f64) -> Rgb + Sync,
+) -> image::RgbImage {
+    let origin = cam.center_in_world();
+    let pixel_angle = 1.0 / (cam.focal * f64::from(n));
+    let (w, h) = (cam.width, cam.height);
+    let rows: Vec<Vec<u8>> = (0..h)
+        .into_par_iter()
+        .map(|row| {
+            let mut out = Vec::with_capacity(3 * w as usize);
+            for col in 0..w {
+                let mut acc = [0.0; 3];
+                for sy in 0..n {
+                    for sx in 0..n {
+                        let x = f64::from(col) + (f64::from(sx) + 0.5) / f64::from(n);
+                        let y = f64::from(row) + (f64::from(sy) + 0.5) / f64::from(n);
+                        let c = shade(&origin, &cam.ray_in_world(x, y), pixel_angle);
+                        for k in 0..3 {
+                            acc[k] += c[k];
+                        }
+                    }
+                }
+                let norm = 1.0 / f64::from(n * n);
+                for a in acc {
+                    out.push(encode_channel(a * norm));
+                }
+            }
+            out
+        })
+        .collect();
+    let data: Vec<u8> = rows.into_iter().flatten().collect();
+    // Length is width * height * 3 by construction.
+    image::RgbImage::from_raw(w, h, data).unwrap_or_else(|| image::RgbImage::new(w, h))
+}
+
 /// Linear [0, 1] to 8-bit with gamma 2.2.
-fn encode_channel(v: f64) -> u8 {
+pub(crate) fn encode_channel(v: f64) -> u8 {
     (v.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0).round() as u8
 }
 
@@ -978,16 +1026,43 @@ pub fn encode_png(name: &str, image: &image::RgbImage) -> Result<Vec<u8>, Render
     Ok(buf.into_inner())
 }
 
-/// Writes the scene into the folder `dir` (which must exist):
-/// `images/aerial/*.png`, `images/ground/*.png`, `gt/` (the ground truth, COLMAP text
-/// model) and `gt_surface.ply`. `progress` is called before each image with its index
-/// and name.
+/// A rendered scene with its ground truth, as [`write_scene_files`] writes it.
+pub trait RenderedImages: Sync {
+    /// The cameras; a camera's `name` is its image's path under `images/`.
+    fn cameras(&self) -> &[RenderCamera];
+    /// The image of camera `index`.
+    fn render(&self, index: usize) -> image::RgbImage;
+    /// The ground truth cameras as a COLMAP model (no points).
+    fn ground_truth(&self) -> Reconstruction;
+    /// The ground truth surface as coloured points.
+    fn surface_cloud(&self) -> PointCloud;
+}
+
+impl RenderedImages for RenderScene {
+    fn cameras(&self) -> &[RenderCamera] {
+        &self.cameras
+    }
+    fn render(&self, index: usize) -> image::RgbImage {
+        RenderScene::render(self, index)
+    }
+    fn ground_truth(&self) -> Reconstruction {
+        RenderScene::ground_truth(self)
+    }
+    fn surface_cloud(&self) -> PointCloud {
+        RenderScene::surface_cloud(self)
+    }
+}
+
+/// Writes the scene into the folder `dir` (which must exist): the images under
+/// `images/` by camera name (the city: `images/aerial/*.png`, `images/ground/*.png`),
+/// `gt/` (the ground truth, COLMAP text model) and `gt_surface.ply`. `progress` is
+/// called before each image with its index and name.
 pub fn write_scene_files(
-    scene: &RenderScene,
+    scene: &impl RenderedImages,
     dir: &std::path::Path,
     mut progress: impl FnMut(usize, &str),
 ) -> Result<(), RenderError> {
-    for (i, cam) in scene.cameras.iter().enumerate() {
+    for (i, cam) in scene.cameras().iter().enumerate() {
         progress(i, &cam.name);
         let path = dir.join("images").join(&cam.name);
         if let Some(parent) = path.parent() {
