@@ -11,6 +11,9 @@
 //!   or a pose written wrongly moves the edge by at least 0.5 px; the bound is 0.2 px.
 //! - `same_seed_gives_identical_bytes`: two renders of one seed give the same image,
 //!   model and PLY bytes; another seed gives other images.
+//! - `synth_cli_renders_a_smaller_scene_…`: `tiepoint synth --width 400 --height 300
+//!   --num_aerial 6 --num_ground 6` writes 12 images with the fields of view of the
+//!   800x600 scene (focal lengths halved, the ground lens 72°).
 //! - `street_level_cameras_see_facades_at_the_papers_…`: the facade GSD ratio aerial
 //!   / ground of seeds 0–5 against the paper's 1.45–2.1 (decision 180).
 //! - `the_walk_draws_again_a_street_view_two_more_views_do_not_see`: the capture
@@ -342,12 +345,12 @@ fn same_seed_gives_identical_bytes() {
 }
 
 #[test]
-fn synth_cli_renders_by_default_and_refuses_to_overwrite() {
+fn synth_cli_renders_a_smaller_scene_with_the_same_fields_of_view_and_refuses_to_overwrite() {
     let dir = tempfile::tempdir().expect("temp dir");
     let out = dir.path().join("scene");
     let s = out.to_str().expect("UTF-8");
-    // The default scene at one ray per pixel (the default is 3x3): the files the
-    // demo reads.
+    // 12 images at 400x300 at one ray per pixel: the files the demo reads, at a
+    // size for tests.
     tiepoint_ok(&[
         "synth",
         "--output_path",
@@ -356,13 +359,45 @@ fn synth_cli_renders_by_default_and_refuses_to_overwrite() {
         "1",
         "--supersampling",
         "1",
+        "--width",
+        "400",
+        "--height",
+        "300",
+        "--num_aerial",
+        "6",
+        "--num_ground",
+        "6",
     ]);
     let model = read_model(&out.join("gt")).expect("gt model");
-    assert_eq!(model.images.len(), 24);
+    assert_eq!(model.images.len(), 12);
+    let aerial = model
+        .images
+        .values()
+        .filter(|i| i.name.starts_with("aerial/"))
+        .count();
+    assert_eq!(aerial, 6);
     for image in model.images.values() {
         let p = out.join("images").join(&image.name);
         let img = image::open(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-        assert_eq!((img.width(), img.height()), (800, 600));
+        assert_eq!((img.width(), img.height()), (400, 300));
+        // The horizontal field of view of the 800 px scene: the focal halves.
+        let cam = &model.cameras[&image.camera_id];
+        let full = RenderOptions::default();
+        let expected = if image.name.starts_with("aerial/") {
+            full.aerial_focal
+        } else {
+            full.ground_focal
+        };
+        assert!(
+            (cam.params[0] - 0.5 * expected).abs() < 1e-9,
+            "{}",
+            image.name
+        );
+        if image.name.starts_with("ground/") {
+            // 72°: (width / 2) / tan(36°).
+            let fov = 2.0 * (200.0 / cam.params[0]).atan().to_degrees();
+            assert!((fov - 72.0).abs() < 1e-9, "ground field of view {fov}");
+        }
     }
     assert!(out.join("gt_surface.ply").is_file());
     let status = Command::new(env!("CARGO_BIN_EXE_tiepoint"))

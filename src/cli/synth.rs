@@ -1,14 +1,15 @@
-//! `tiepoint synth`: writes a seeded synthetic aerial-ground scene with exact ground
-//! truth: rendered images by default, or with `--database_only` the geometric scene
-//! as a COLMAP database with exact matches (what each writes:
-//! [`crate::synthetic::export`]).
+//! `tiepoint synth`: writes a seeded synthetic scene with exact ground truth: the
+//! rendered aerial-ground city by default, the rendered object with `--scene object`,
+//! or with `--database_only` the geometric scene as a COLMAP database with exact
+//! matches (what each writes: [`crate::synthetic::export`]).
 use std::path::PathBuf;
 
 use super::Outcome;
 use crate::colmap::database::TwoViewConfig;
 use crate::synthetic::database::SceneDatabaseOptions;
-use crate::synthetic::export::{write_database_scene, write_rendered_scene};
-use crate::synthetic::render::{RenderOptions, RenderScene};
+use crate::synthetic::export::{
+    write_database_scene, write_scene, RenderedScene, SceneKind, SceneSpec,
+};
 use crate::synthetic::SceneOptions;
 
 /// The two-view configuration stored with every pair.
@@ -20,16 +21,34 @@ pub enum ConfigArg {
     Uncalibrated,
 }
 
-/// Render a seeded synthetic aerial-ground scene with its ground truth (or, with
-/// --database_only, write a COLMAP database with exact matches).
+/// The rendered scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneArg {
+    /// The aerial-ground city (the demo's scene).
+    City,
+    /// A nearly symmetric temple on a dark floor, views on a ring.
+    Object,
+}
+
+/// Render a seeded synthetic scene with its ground truth (or, with --database_only,
+/// write a COLMAP database with exact matches).
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
-Default: renders 10 oblique aerial and 14 street-level images (800x600 PNG) of box
-buildings with procedural facades, and writes OUTPUT/images/{aerial,ground}/*.png,
-OUTPUT/gt/ (ground truth cameras, COLMAP text model, PINHOLE, first pixel centre at
-0.5) and OUTPUT/gt_surface.ply (the surface as coloured points). Then for example:
+Default (--scene city, the demo's scene): renders 10 oblique aerial and 14
+street-level images (800x600 PNG) of box buildings with procedural facades. Ground
+lens 72 deg horizontal field of view (the 16 mm lens on APS-C), aerial 28 deg; facade
+ground sampling distance aerial / ground 1.75 (median over seeds 0-5; the paper's
+datasets: 1.45-2.1). Writes OUTPUT/images/{aerial,ground}/*.png, OUTPUT/gt/ (ground
+truth cameras, COLMAP text model, PINHOLE, first pixel centre at 0.5) and
+OUTPUT/gt_surface.ply (the surface as coloured points). --width/--height render
+smaller or larger images with the same fields of view (focal lengths scale with the
+width). Then for example:
   tiepoint match --database_path db.db --image_path OUTPUT/images
   tiepoint eval model --input_path sparse/0 --gt_path OUTPUT/gt
+--scene object: 16 views (--num_views) on a ring around a round temple with 12
+identical bays (columns, a 12-sided cella, a dome) on a dark plain floor, weak
+non-repeating stone texture and a few marks; 50 deg field of view; one camera, images
+in OUTPUT/images/object/*.png, gt/ and gt_surface.ply as above.
 With --database_only: writes OUTPUT/database.db (cameras, images, keypoints, matches, two_view_geometries;
 no descriptors), OUTPUT/gt/ (ground truth, COLMAP text model) and an empty
 OUTPUT/images/ to pass as --image_path. Then for example:
@@ -46,9 +65,33 @@ pub struct SynthArgs {
     /// rendering images.
     #[arg(long = "database_only", visible_alias = "database-only")]
     pub database_only: bool,
+    /// The rendered scene.
+    #[arg(long, value_enum, default_value = "city")]
+    pub scene: SceneArg,
     /// Rays per pixel along each axis (rendering only).
     #[arg(long, default_value_t = 3)]
     pub supersampling: u32,
+    /// Image width and height (rendering only); the fields of view stay.
+    #[arg(long, default_value_t = 800)]
+    pub width: u32,
+    #[arg(long, default_value_t = 600)]
+    pub height: u32,
+    /// Aerial and street-level images of the city.
+    #[arg(
+        long = "num_aerial",
+        visible_alias = "num-aerial",
+        default_value_t = 10
+    )]
+    pub num_aerial: usize,
+    #[arg(
+        long = "num_ground",
+        visible_alias = "num-ground",
+        default_value_t = 14
+    )]
+    pub num_ground: usize,
+    /// Views on the ring of the object scene.
+    #[arg(long = "num_views", visible_alias = "num-views", default_value_t = 16)]
+    pub num_views: usize,
     /// Standard deviation of Gaussian noise (--database_only) added to every keypoint (pixels).
     #[arg(
         long = "pixel_noise",
@@ -108,43 +151,55 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Done)
 }
 
-/// Renders the scene of `seed` into `output_path` (atomically), with per-image
-/// progress on stderr. Returns the scene.
-fn render_scene_to(
-    output_path: &std::path::Path,
-    seed: u64,
-    supersampling: u32,
-    overwrite: bool,
-) -> anyhow::Result<RenderScene> {
-    let options = RenderOptions {
-        seed,
-        supersampling,
-        ..RenderOptions::default()
+/// The scene the arguments describe.
+fn scene_spec(args: &SynthArgs) -> SceneSpec {
+    let kind = match args.scene {
+        SceneArg::City => SceneKind::City,
+        SceneArg::Object => SceneKind::Object,
     };
-    let scene = write_rendered_scene(output_path, &options, overwrite, |i, total, name| {
-        eprintln!("rendering {}/{total}: {name}", i + 1);
-    })?;
-    Ok(scene)
+    let mut spec = SceneSpec::scaled(kind, args.width, args.height, args.seed);
+    match &mut spec {
+        SceneSpec::City(o) => {
+            o.supersampling = args.supersampling;
+            o.num_aerial = args.num_aerial;
+            o.num_ground = args.num_ground;
+        }
+        SceneSpec::Object(o) => {
+            o.supersampling = args.supersampling;
+            o.num_views = args.num_views;
+        }
+    }
+    spec
 }
 
 fn run_render(args: &SynthArgs) -> anyhow::Result<Outcome> {
     let start = std::time::Instant::now();
-    let scene = render_scene_to(
+    let scene = write_scene(
         &args.output_path,
-        args.seed,
-        args.supersampling,
+        &scene_spec(args),
         args.overwrite,
+        |i, total, name| eprintln!("rendering {}/{total}: {name}", i + 1),
     )?;
-    let aerial = scene.cameras.iter().filter(|c| c.aerial).count();
+    let (w, h) = scene.image_size();
+    let n = scene.cameras().len();
+    let what = match &scene {
+        RenderedScene::City(s) => {
+            let aerial = s.cameras.iter().filter(|c| c.aerial).count();
+            format!(
+                "{n} images ({aerial} aerial, {} ground) of {w}x{h} px, {} buildings",
+                n - aerial,
+                s.buildings.len()
+            )
+        }
+        RenderedScene::Object(_) => format!("{n} images of {w}x{h} px on a ring"),
+    };
     println!(
-        "rendered scene (seed {}): {} images ({} aerial, {} ground) of {}x{} px, {} buildings, in {:.1} s",
+        "rendered {} scene (seed {}): {what}, in {:.1} s",
+        match scene.kind() {
+            SceneKind::City => "city",
+            SceneKind::Object => "object",
+        },
         args.seed,
-        scene.cameras.len(),
-        aerial,
-        scene.cameras.len() - aerial,
-        scene.options.width,
-        scene.options.height,
-        scene.buildings.len(),
         start.elapsed().as_secs_f64()
     );
     let out = args.output_path.display();

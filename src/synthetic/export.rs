@@ -4,6 +4,9 @@
 //! - [`write_rendered_scene`]: `images/aerial/*.png`, `images/ground/*.png`, `gt/`
 //!   (the ground truth cameras, COLMAP text model, no points; COLMAP's pixel
 //!   convention) and `gt_surface.ply` (the surface as a coloured point cloud).
+//! - [`write_object_scene`]: the object scene ([`super::object`]) the same way, its
+//!   images in `images/object/*.png` (one folder, one camera).
+//! - [`write_scene`]: either rendered scene, chosen by [`SceneSpec`] ([`SceneKind`]).
 //! - [`write_database_scene`]: the geometric scene as `database.db` (what a perfect
 //!   matcher would have written: cameras, images, keypoints, matches and exact
 //!   two-view geometries, no descriptors), `gt/` (the ground truth, COLMAP text model,
@@ -13,7 +16,8 @@ use std::path::{Path, PathBuf};
 
 use super::database::SceneDatabaseSummary;
 use super::database::{write_scene_database, SceneDatabaseError, SceneDatabaseOptions};
-use super::render::{write_scene_files, RenderError, RenderOptions, RenderScene};
+use super::object::{ObjectOptions, ObjectScene};
+use super::render::{write_scene_files, RenderCamera, RenderError, RenderOptions, RenderScene};
 use super::scene::{Scene, SceneOptions, SyntheticError};
 use crate::colmap::database::{Database, DatabaseError};
 use crate::colmap::model::{write_model, ModelError, ModelFormat};
@@ -90,6 +94,122 @@ pub fn write_rendered_scene(
         source,
     })?;
     Ok(scene)
+}
+
+/// Renders the object scene of `options` into `output` (atomically), as
+/// [`write_rendered_scene`] does the city. Returns the scene.
+pub fn write_object_scene(
+    output: &Path,
+    options: &ObjectOptions,
+    overwrite: bool,
+    mut progress: impl FnMut(usize, usize, &str),
+) -> Result<ObjectScene, ExportError> {
+    let scene = ObjectScene::generate(options).map_err(ExportError::Build)?;
+    let total = scene.cameras.len();
+    write_dir_atomically(
+        output,
+        overwrite,
+        &["images", "gt", "gt_surface.ply"],
+        |tmp| -> Result<(), WriteError> {
+            write_scene_files(&scene, tmp, |i, name| progress(i, total, name))?;
+            Ok(())
+        },
+    )
+    .map_err(|source| ExportError::WriteRendered {
+        path: output.to_path_buf(),
+        source,
+    })?;
+    Ok(scene)
+}
+
+/// The rendered scenes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneKind {
+    /// The aerial-ground city ([`super::render`]), the demo's scene.
+    City,
+    /// The nearly symmetric temple on a ring of views ([`super::object`]).
+    Object,
+}
+
+/// A rendered scene to draw: its kind with its options.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SceneSpec {
+    City(RenderOptions),
+    Object(ObjectOptions),
+}
+
+impl SceneSpec {
+    /// The scene of `kind` at `width x height` (the fields of view stay; see
+    /// [`RenderOptions::scaled`], [`ObjectOptions::scaled`]) with `seed`.
+    pub fn scaled(kind: SceneKind, width: u32, height: u32, seed: u64) -> SceneSpec {
+        match kind {
+            SceneKind::City => SceneSpec::City(RenderOptions {
+                seed,
+                ..RenderOptions::scaled(width, height)
+            }),
+            SceneKind::Object => SceneSpec::Object(ObjectOptions {
+                seed,
+                ..ObjectOptions::scaled(width, height)
+            }),
+        }
+    }
+
+    pub fn kind(&self) -> SceneKind {
+        match self {
+            SceneSpec::City(_) => SceneKind::City,
+            SceneSpec::Object(_) => SceneKind::Object,
+        }
+    }
+}
+
+/// A rendered scene of either kind, as [`write_scene`] returns it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RenderedScene {
+    City(RenderScene),
+    Object(ObjectScene),
+}
+
+impl RenderedScene {
+    pub fn kind(&self) -> SceneKind {
+        match self {
+            RenderedScene::City(_) => SceneKind::City,
+            RenderedScene::Object(_) => SceneKind::Object,
+        }
+    }
+
+    /// The cameras, in the order of the ground truth's image ids.
+    pub fn cameras(&self) -> &[RenderCamera] {
+        match self {
+            RenderedScene::City(s) => &s.cameras,
+            RenderedScene::Object(s) => &s.cameras,
+        }
+    }
+
+    /// Image width and height (pixels).
+    pub fn image_size(&self) -> (u32, u32) {
+        match self {
+            RenderedScene::City(s) => (s.options.width, s.options.height),
+            RenderedScene::Object(s) => (s.options.width, s.options.height),
+        }
+    }
+}
+
+/// Renders the scene `spec` describes into `output` (atomically): `images/`, `gt/`
+/// and `gt_surface.ply`, as [`write_rendered_scene`] and [`write_object_scene`].
+pub fn write_scene(
+    output: &Path,
+    spec: &SceneSpec,
+    overwrite: bool,
+    progress: impl FnMut(usize, usize, &str),
+) -> Result<RenderedScene, ExportError> {
+    Ok(match spec {
+        SceneSpec::City(o) => {
+            RenderedScene::City(write_rendered_scene(output, o, overwrite, progress)?)
+        }
+        SceneSpec::Object(o) => {
+            RenderedScene::Object(write_object_scene(output, o, overwrite, progress)?)
+        }
+    })
 }
 
 /// Generates the geometric scene of `options` and writes it into `output`

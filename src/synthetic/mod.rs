@@ -1,10 +1,12 @@
 //! Seeded synthetic scenes with exact ground truth, shared by tests, benchmarks and
 //! the demo.
 //!
-//! Two generators live here. [`render`] ray casts an aerial-ground scene into
+//! Three generators live here. [`render`] ray casts an aerial-ground scene into
 //! images (procedural facades and ground, oblique aerial and street-level cameras)
 //! with its ground truth cameras and surface: the input of the demo, where matchers
-//! are compared on pixels. [`scene`] is purely geometric (no images): 3D points sampled on a few box
+//! are compared on pixels. [`object`] ray casts a nearly symmetric temple on a dark
+//! floor seen from a ring of cameras, the scene of the failure of symmetric
+//! objects; [`export::SceneKind`] names the two rendered scenes. [`scene`] is purely geometric (no images): 3D points sampled on a few box
 //! "buildings" (facades and roofs) and on the ground plane, observed by aerial
 //! oblique cameras high above and by ground cameras at street level, each group
 //! with its own COLMAP camera models (some with lens distortion). Every observation
@@ -32,6 +34,8 @@
 //! geometries), so that `colmap mapper` can be run on it.
 pub mod database;
 pub mod export;
+pub mod object;
+pub mod object_texture;
 pub mod render;
 pub mod render_texture;
 pub mod scene;

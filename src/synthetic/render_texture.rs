@@ -37,15 +37,15 @@ pub fn hash01(words: &[u64]) -> f64 {
     (hash(words) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
-fn smooth(t: f64) -> f64 {
+pub(crate) fn smooth(t: f64) -> f64 {
     t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 }
 
-fn lerp(a: f64, b: f64, t: f64) -> f64 {
+pub(crate) fn lerp(a: f64, b: f64, t: f64) -> f64 {
     a + (b - a) * t
 }
 
-fn mix(a: Rgb, b: Rgb, t: f64) -> Rgb {
+pub(crate) fn mix(a: Rgb, b: Rgb, t: f64) -> Rgb {
     [
         lerp(a[0], b[0], t),
         lerp(a[1], b[1], t),
@@ -53,7 +53,7 @@ fn mix(a: Rgb, b: Rgb, t: f64) -> Rgb {
     ]
 }
 
-fn scale(c: Rgb, s: f64) -> Rgb {
+pub(crate) fn scale(c: Rgb, s: f64) -> Rgb {
     [c[0] * s, c[1] * s, c[2] * s]
 }
 
@@ -68,7 +68,7 @@ fn value_noise(seed: u64, channel: u64, x: f64, y: f64) -> f64 {
 
 /// Weight of detail of wavelength `wavelength` seen with sample size `footprint`:
 /// 1 when the detail spans more than four samples, 0 below two, smooth in between.
-fn detail_weight(wavelength: f64, footprint: f64) -> f64 {
+pub(crate) fn detail_weight(wavelength: f64, footprint: f64) -> f64 {
     let r = wavelength / footprint.max(1e-9);
     ((r - 2.0) / 2.0).clamp(0.0, 1.0)
 }
@@ -104,7 +104,7 @@ fn fbm(
 }
 
 /// Box-filtered indicator of `lo <= v < hi` over a sample of size `footprint`.
-fn band(v: f64, lo: f64, hi: f64, footprint: f64) -> f64 {
+pub(crate) fn band(v: f64, lo: f64, hi: f64, footprint: f64) -> f64 {
     let h = 0.5 * footprint.max(1e-9);
     let overlap = (v + h).min(hi) - (v - h).max(lo);
     (overlap / (2.0 * h)).clamp(0.0, 1.0)
