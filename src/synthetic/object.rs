@@ -431,7 +431,7 @@ impl ObjectScene {
     /// Draws the scene for `options` (deterministic in `options.seed`).
     pub fn generate(options: &ObjectOptions) -> Result<ObjectScene, RenderError> {
         options.check()?;
-        let mut rng = Rng::new(options.seed ^ 0x0B1E_C7_7E3A1E);
+        let mut rng = Rng::new(options.seed ^ 0x0B1E_C77E_3A1E);
         let sun_azimuth = rng.range(0.0, std::f64::consts::TAU);
         let sun_elevation = rng.range(35.0, 60.0).to_radians();
         let sun_in_world = Vector3::new(
