@@ -21,6 +21,8 @@ Examples:
   tiepoint match --database_path db.db --image_path images/ --single_camera --tracks none \\
       --max_image_size 1024
   tiepoint match --database_path db.db --image_path images/ --pairs sequential:5
+  tiepoint match --database_path db.db --image_path images/ --single_camera_per_folder
+      (images/aerial/*, images/ground/*: one camera each)
   tiepoint match --database_path db.db --image_path images/ --pairs database:sift.db
   tiepoint match --database_path db.db --image_path images/ --pairs pairs.txt --verify colmap
 Then: colmap mapper --database_path db.db --image_path images/ --output_path sparse
@@ -57,6 +59,14 @@ pub struct MatchArgs {
     /// One camera shared by all images created (they must have one size).
     #[arg(long = "single_camera", visible_alias = "single-camera")]
     pub single_camera: bool,
+    /// One camera per folder of images created (as COLMAP's
+    /// --ImageReader.single_camera_per_folder; the images of a folder must have one
+    /// size; overrides --single_camera).
+    #[arg(
+        long = "single_camera_per_folder",
+        visible_alias = "single-camera-per-folder"
+    )]
+    pub single_camera_per_folder: bool,
     /// Track strategy: none, grid:N or connect.
     #[arg(long = "tracks", default_value = "connect")]
     pub tracks: String,
@@ -131,6 +141,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         max_image_size: args.max_image_size,
         camera_model,
         single_camera: args.single_camera,
+        single_camera_per_folder: args.single_camera_per_folder,
         tracks,
         verify: args.verify,
         rotation: args.rotation,

@@ -4,7 +4,8 @@
 //! Steps: find the images (non-image files skipped); create the database, cameras and
 //! images that are missing (COLMAP's defaults: SIMPLE_RADIAL, the EXIF focal prior of
 //! `matcher::exif` when a JPEG has one, else 1.2·max(w, h); principal point at the
-//! centre, one camera per image unless `single_camera`); choose the pairs; match each
+//! centre, one camera per image unless `single_camera`, or one per folder with
+//! `single_camera_per_folder`, as COLMAP's ImageReader); choose the pairs; match each
 //! pair not yet in the match store (`matcher::pair`, features cached per image so
 //! each image and orientation runs through the network once), with the
 //! full-resolution sub-pixel stage of `matcher::subpixel` unless `SubpixelMode::None`;
@@ -95,6 +96,10 @@ pub struct MatchJobOptions {
     pub camera_model: CameraModel,
     /// One camera shared by all images created (they must have one size).
     pub single_camera: bool,
+    /// One camera per folder of images (COLMAP's
+    /// `ImageReader.single_camera_per_folder`; it takes precedence over
+    /// `single_camera`): the images of one folder must have one size.
+    pub single_camera_per_folder: bool,
     pub tracks: TrackStrategy,
     pub verify: VerifyMode,
     pub rotation: RotationMode,
@@ -360,6 +365,27 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
     Ok(report)
 }
 
+/// Which camera group an image joins: its folder with `single_camera_per_folder`,
+/// one group for all with `single_camera`, else none (a camera of its own).
+///
+/// Decided as COLMAP 3.8's ImageReader: the folder is the parent of the image's name
+/// (relative to the image folder; `""` at the top), and the per-folder option takes
+/// precedence over `single_camera`. COLMAP reuses the previous image's camera, which
+/// is the folder's as long as a folder's images are listed together; tiepoint keeps
+/// one camera per folder name, so the same holds when they are not.
+fn camera_group(name: &str, options: &MatchJobOptions) -> Option<String> {
+    if options.single_camera_per_folder {
+        Some(name.rsplit_once('/').map_or("", |(dir, _)| dir).to_string())
+    } else if options.single_camera {
+        Some(String::new())
+    } else {
+        None
+    }
+}
+
+/// The camera of each group ([`camera_group`]) and its size.
+type GroupCameras = BTreeMap<String, (u32, [u32; 2])>;
+
 /// Adds the cameras and images of `names` the database lacks; returns the images
 /// that can be matched (the others are skipped and named).
 fn register_images(
@@ -368,9 +394,8 @@ fn register_images(
     options: &MatchJobOptions,
     report: &mut MatchJobReport,
 ) -> Result<Vec<Registered>, MatchJobError> {
-    let model = options.camera_model;
     let mut registered: Vec<Registered> = Vec::new();
-    let mut shared_camera: Option<(u32, [u32; 2])> = None;
+    let mut group_cameras = GroupCameras::new();
     let mut writer = db.writer(false)?;
     for name in names {
         let path = options.image_path.join(name);
@@ -381,6 +406,7 @@ fn register_images(
                 continue;
             }
         };
+        let group = camera_group(name, options);
         if let Some(existing) = writer.database().image_by_name(name)? {
             let camera = writer
                 .database()
@@ -396,6 +422,11 @@ fn register_images(
                 ));
                 continue;
             }
+            // As COLMAP's ImageReader: an image already registered gives its folder
+            // its camera, which the folder's new images then share.
+            if let (Some(folder), true) = (group, options.single_camera_per_folder) {
+                group_cameras.insert(folder, (camera.camera_id, size));
+            }
             registered.push(Registered {
                 name: name.clone(),
                 image_id: existing.image_id,
@@ -403,38 +434,19 @@ fn register_images(
             });
             continue;
         }
-        let camera_id = match shared_camera {
-            Some((id, shared_size)) if options.single_camera => {
+        let shared = group.as_ref().and_then(|g| group_cameras.get(g));
+        let camera_id = match shared {
+            Some(&(id, shared_size)) => {
                 if shared_size != size {
-                    report.skip(format!(
-                        "skipped image {name}: --single_camera, but it is {}x{} px and the camera is {}x{}",
-                        size[0], size[1], shared_size[0], shared_size[1]
-                    ));
+                    report.skip(shared_size_mismatch(name, size, shared_size, options));
                     continue;
                 }
                 id
             }
-            _ => {
-                let exif_focal = crate::matcher::exif::focal_length_prior(&path, size[0], size[1]);
-                let focal = exif_focal.unwrap_or_else(|| {
-                    crate::colmap::default_focal_length(u64::from(size[0]), u64::from(size[1]))
-                });
-                let params = model
-                    .initialize_params(focal, u64::from(size[0]), u64::from(size[1]))
-                    .map_err(|source| MatchJobError::CameraModel {
-                        model: model.name(),
-                        source,
-                    })?;
-                let id = writer.add_camera(&CameraRecord {
-                    camera_id: 0,
-                    model,
-                    width: u64::from(size[0]),
-                    height: u64::from(size[1]),
-                    params,
-                    prior_focal_length: exif_focal.is_some(),
-                })?;
-                if options.single_camera {
-                    shared_camera = Some((id, size));
+            None => {
+                let id = add_camera(&mut writer, &path, size, options.camera_model)?;
+                if let Some(g) = group {
+                    group_cameras.insert(g, (id, size));
                 }
                 id
             }
@@ -453,6 +465,53 @@ fn register_images(
     }
     writer.commit()?;
     Ok(registered)
+}
+
+/// The message of an image skipped because its size differs from its group's camera.
+fn shared_size_mismatch(
+    name: &str,
+    size: [u32; 2],
+    shared: [u32; 2],
+    options: &MatchJobOptions,
+) -> String {
+    let option = if options.single_camera_per_folder {
+        "--single_camera_per_folder"
+    } else {
+        "--single_camera"
+    };
+    format!(
+        "skipped image {name}: {option}, but it is {}x{} px and the camera is {}x{}",
+        size[0], size[1], shared[0], shared[1]
+    )
+}
+
+/// Adds the camera COLMAP's ImageReader creates for the image at `path`: `model`
+/// with the EXIF focal prior when there is one, else 1.2·max(w, h), principal point
+/// at the centre.
+fn add_camera(
+    writer: &mut crate::colmap::database::Writer<'_>,
+    path: &Path,
+    size: [u32; 2],
+    model: CameraModel,
+) -> Result<u32, MatchJobError> {
+    let exif_focal = crate::matcher::exif::focal_length_prior(path, size[0], size[1]);
+    let focal = exif_focal.unwrap_or_else(|| {
+        crate::colmap::default_focal_length(u64::from(size[0]), u64::from(size[1]))
+    });
+    let params = model
+        .initialize_params(focal, u64::from(size[0]), u64::from(size[1]))
+        .map_err(|source| MatchJobError::CameraModel {
+            model: model.name(),
+            source,
+        })?;
+    Ok(writer.add_camera(&CameraRecord {
+        camera_id: 0,
+        model,
+        width: u64::from(size[0]),
+        height: u64::from(size[1]),
+        params,
+        prior_focal_length: exif_focal.is_some(),
+    })?)
 }
 
 /// The pairs to match among `registered` (with their position priors for `spatial`).
