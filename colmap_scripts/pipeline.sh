@@ -6,9 +6,11 @@
 #                       --image_path IMAGES --output_path WORKSPACE/sparse, or COLMAP 4's
 #                       incremental or global mapper through pycolmap 4.2.1 on a copy
 #                       of the database (colmap_scripts/pycolmap_mapper.py)
-#   3. tiepoint refine  --input_path WORKSPACE/sparse/0 --output_path WORKSPACE/refined
+#   3. tiepoint refine  --input_path WORKSPACE/sparse/N --output_path WORKSPACE/refined
 #                       --stats_path WORKSPACE/refine_stats.json
-# then `tiepoint model_stats` of sparse/0 and of refined.
+#      where sparse/N is the model with the most registered images (ties: the lowest
+#      N; colmap_scripts/largest_model.sh chooses it and the script prints it)
+# then `tiepoint model_stats` of sparse/N and of refined.
 #
 # Usage: colmap_scripts/pipeline.sh [--mapper colmap|pycolmap|pycolmap-global] IMAGES WORKSPACE
 #            [-- EXTRA MATCH ARGS...]
@@ -40,8 +42,8 @@
 #                  (e.g. --set mapper.init_min_num_inliers=50)
 #   SKIP_REFINE=1  stop after the mapper
 # Exit codes: 0 done; 1 finished but incomplete (match skipped inputs, or the mapper
-# built more than one model); 2 failed; 3 the mapper ran but built no model (no
-# initial image pair: e.g. tracks too fragmented).
+# built more than one model: the largest is refined); 2 failed; 3 the mapper ran but
+# built no model (no initial image pair: e.g. tracks too fragmented).
 #
 # Mapper options. COLMAP 3.8's defaults are kept, so that rows are comparable with
 # the SIFT baseline (colmap_scripts/sift_baseline.sh runs the mapper with defaults
@@ -265,23 +267,31 @@ case "$mapper" in
 esac
 mapper_s=$(seconds_since "$start")
 echo "time mapper: $mapper_s s"
-if [[ ! -d $sparse/0 ]]; then
+set +e
+model=$(TIEPOINT_BIN=$tiepoint_bin bash "$script_dir/largest_model.sh" "$sparse")
+rc=$?
+set -e
+if [[ $rc -eq 3 ]]; then
     echo "pipeline.sh: the mapper built no model; see $log" >&2
     exit 3
+elif [[ $rc -ne 0 ]]; then
+    echo "pipeline.sh: choosing the largest model of $sparse failed (exit $rc)" >&2
+    exit 2
 fi
 models=$(find "$sparse" -mindepth 1 -maxdepth 1 -type d | wc -l)
 if [[ $models -gt 1 ]]; then
-    echo "pipeline.sh: the mapper built $models models; sparse/0 is refined" >&2
+    echo "pipeline.sh: the mapper built $models models; the largest, $model, is refined" >&2
     incomplete=1
 fi
-echo "-- model_stats $sparse/0"
-"$tiepoint_bin" model_stats --input_path "$sparse/0"
+echo "largest model: $model"
+echo "-- model_stats $model"
+"$tiepoint_bin" model_stats --input_path "$model"
 
 # 3. refine
 if [[ ${SKIP_REFINE:-0} != 1 ]]; then
     start=$(date +%s.%N)
     if ! "$tiepoint_bin" refine --database_path "$database" --image_path "$images" \
-        --input_path "$sparse/0" --output_path "$refined" \
+        --input_path "$model" --output_path "$refined" \
         --stats_path "$workspace/refine_stats.json" >>"$log" 2>&1; then
         echo "pipeline.sh: tiepoint refine failed; last lines of $log:" >&2
         tail -n 20 "$log" >&2

@@ -1,11 +1,18 @@
 //! `colmap_scripts/pipeline.sh` and `colmap_scripts/strecha_table.sh`: help, usage
 //! errors (an unknown `--mapper`, a missing `--from_database` included), and the
 //! refusal to touch an existing workspace (the database is left byte for byte as it
-//! was). The full runs need real data and take minutes; they are not part of the
+//! was); `colmap_scripts/largest_model.sh`, which chooses the model pipeline.sh
+//! refines, on mapper output folders written by hand. The full runs need real data and take minutes; they are not part of the
 //! default tests (run the scripts themselves; `pycolmap_mappers` runs `pipeline.sh
 //! --mapper pycolmap` on a small rendered scene).
+mod support;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+
+use support::model::synthetic_model;
+use tiepoint::colmap::model::{write_model, ModelFormat};
+use tiepoint::colmap::CameraModel;
 
 fn script(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -160,4 +167,72 @@ fn strecha_table_help_and_missing_scene() {
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2));
     assert!(err.contains("no-such-scene"), "{err}");
+}
+
+/// A mapper output folder holding, for each `(index, images, points)`, a model with
+/// that many images (all registered) and 3D points at `sparse/index` (BIN, or TXT
+/// for odd indices: the choice reads both).
+fn mapper_output(sparse: &Path, models: &[(u32, usize, usize)]) {
+    for &(index, images, points) in models {
+        let rec = synthetic_model(
+            u64::from(index),
+            &[CameraModel::SimpleRadial],
+            images,
+            points,
+            0.0,
+        );
+        let format = if index % 2 == 0 {
+            ModelFormat::Binary
+        } else {
+            ModelFormat::Text
+        };
+        write_model(&rec, &sparse.join(index.to_string()), format, false).unwrap();
+    }
+}
+
+#[test]
+fn largest_model_is_the_one_with_most_registered_images() {
+    let dir = tempfile::tempdir().unwrap();
+    // sparse/0 is the smallest by images (the most points, which do not count);
+    // sparse/2 and sparse/10 tie with the most images: the lower index, 2, as a
+    // number (a text sort would put 10 first).
+    let sparse = dir.path().join("sparse");
+    mapper_output(&sparse, &[(0, 3, 300), (1, 4, 40), (2, 5, 30), (10, 5, 50)]);
+    std::fs::create_dir_all(sparse.join("notes")).unwrap();
+    let o = run("largest_model.sh", &[&sparse]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert_eq!(out.trim(), sparse.join("2").to_str().unwrap(), "{err}");
+    for line in [
+        "model 0: 3 registered images",
+        "model 1: 4 registered images",
+        "model 10: 5 registered images",
+    ] {
+        assert!(err.contains(line), "{line} missing: {err}");
+    }
+
+    // Only sparse/0 and a larger sparse/1.
+    let two = dir.path().join("two");
+    mapper_output(&two, &[(0, 3, 100), (1, 6, 10)]);
+    let o = run("largest_model.sh", &[&two]);
+    assert_eq!(text(&o).0.trim(), two.join("1").to_str().unwrap());
+
+    // No model: exit 3; no folder: exit 2.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert_eq!(run("largest_model.sh", &[&empty]).status.code(), Some(3));
+    let missing = dir.path().join("missing");
+    assert_eq!(run("largest_model.sh", &[&missing]).status.code(), Some(2));
+
+    // pipeline.sh refines the model the script chose, not sparse/0.
+    let pipeline = std::fs::read_to_string(script("pipeline.sh")).unwrap();
+    assert!(
+        pipeline.contains("largest_model.sh\" \"$sparse\""),
+        "pipeline.sh"
+    );
+    assert!(pipeline.contains("--input_path \"$model\""), "pipeline.sh");
+    assert!(
+        !pipeline.contains("sparse/0\""),
+        "pipeline.sh still names sparse/0"
+    );
 }
