@@ -12,20 +12,33 @@ use crate::demo::evaluate::Truth;
 use crate::demo::figures::{draw_matches, draw_top_view, DrawnPair};
 use crate::demo::report::{aerial_ground_line, comparison_table, DemoReport};
 use crate::demo::workflow::{
-    check_colmap, create_cameras, create_method_dir, prepare_workspace, run_refine, run_sift,
-    run_tiepoint, MethodRun, Tools, Workspace,
+    check_colmap, create_method_dir, prepare_workspace, run_refine, run_sift, run_tiepoint,
+    MethodRun, Tools, Workspace,
 };
 use crate::synthetic::export::write_rendered_scene;
 use crate::synthetic::render::{RenderOptions, RenderScene};
 
 /// Render the aerial-ground scene, reconstruct it with COLMAP SIFT and with tiepoint
-/// (match, mapper, refine), and compare both against the ground truth.
+/// (the README's pipeline: match, mapper, refine), and compare both against the
+/// ground truth.
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
+tiepoint runs: tiepoint match --single_camera_per_folder [-- ARGS], one colmap
+mapper pass with colmap_scripts/pipeline.sh's options (--Mapper.min_num_matches 15
+--Mapper.tri_ignore_two_view_tracks 1 --Mapper.ba_refine_principal_point 0
+--Mapper.extract_colors 0), tiepoint refine of the mapper's largest model.
+COLMAP SIFT: feature_extractor (one camera per folder), exhaustive_matcher, mapper
+with COLMAP's defaults.
+
+Examples:
+  tiepoint demo --workspace_path demo --seed 1
+  tiepoint demo --workspace_path demo-vg-none -- --view_graph none
+
 Writes WORKSPACE/scene/ (images, gt/, gt_surface.ply), WORKSPACE/sift/ and
-WORKSPACE/tiepoint/ (databases, models, logs), WORKSPACE/report.md, matches.png
-(one aerial-ground pair, both methods) and cameras_top.png (top view of camera
-centres). Needs colmap (COLMAP 3.8) and the XFeat weights.
+WORKSPACE/tiepoint/ (databases, models, logs), WORKSPACE/report.md (with the
+commands run), matches.png (one aerial-ground pair, both methods) and
+cameras_top.png (top view of camera centres). Needs colmap (COLMAP 3.8) and the
+XFeat weights.
 Exit codes: 0 done; 2 failed.")]
 pub struct DemoArgs {
     /// Workspace folder (an existing non-empty one needs --overwrite).
@@ -51,6 +64,10 @@ pub struct DemoArgs {
     /// XFeat weights (else $TIEPOINT_WEIGHTS, else $TIEPOINT_CACHE/xfeat.pt).
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Extra arguments for `tiepoint match`, after `--` (as colmap_scripts/pipeline.sh
+    /// takes them), e.g. `-- --view_graph none`.
+    #[arg(last = true, value_name = "MATCH ARGS")]
+    pub match_args: Vec<String>,
 }
 
 pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
@@ -62,6 +79,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
         colmap: args.colmap_path.clone(),
         tiepoint: std::env::current_exe().context("locating the tiepoint binary")?,
         weights: args.weights.clone(),
+        match_args: args.match_args.clone(),
         progress: |line| eprintln!("{line}"),
     };
 
@@ -87,12 +105,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
 
     // 3. tiepoint.
     create_method_dir(&ws.tiepoint)?;
-    create_cameras(&ws.tiepoint_db, &scene)?;
     eprintln!(
-        "[3/5] tiepoint: match, colmap mapper (strong pairs), prune_pairs, colmap mapper, prune_pairs (re-verify), colmap mapper, refine (log {})",
+        "[3/5] tiepoint: match, colmap mapper, refine (log {})",
         ws.tiepoint_log.display()
     );
-    let tiepoint = run_tiepoint(&ws, &tools, &scene, &truth)?;
+    let tiepoint = run_tiepoint(&ws, &tools, &truth);
     let refined = run_refine(&ws, &tools, &tiepoint, &truth);
 
     // 4. Pictures.
@@ -113,6 +130,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<Outcome> {
     let report = DemoReport {
         workspace_path: &args.workspace_path,
         seed: args.seed,
+        match_args: &args.match_args,
         scene: &scene,
         table: &table,
         pair: pair.as_ref(),

@@ -6,45 +6,31 @@
 //! 2. COLMAP SIFT ([`workflow::run_sift`]): `feature_extractor` (one camera per folder,
 //!    i.e. one for the aerial and one for the ground images, CPU),
 //!    `exhaustive_matcher`, `mapper`, in `WS/sift/`;
-//! 3. tiepoint ([`workflow::run_tiepoint`]): the database gets the same two cameras
-//!    ([`workflow::create_cameras`]: SIMPLE_RADIAL, focal 1.2·max(w, h), principal
-//!    point at the centre, what `feature_extractor` creates without EXIF), then
-//!    `tiepoint match` (exhaustive pairs, `--max_image_size` = the image size), a first
-//!    `colmap mapper` pass on the strongest pairs ([`workflow::STRONG_PASS_OPTIONS`],
-//!    into `WS/tiepoint/strong/`), `tiepoint prune_pairs` against its models (into
-//!    `WS/tiepoint/pruned.db`), `colmap mapper` on the pruned copy (into
-//!    `WS/tiepoint/second/`), `tiepoint prune_pairs --reverify_max_error 2` against
-//!    that model (into `WS/tiepoint/reverified.db`), `colmap mapper` on the
-//!    re-verified copy (into `WS/tiepoint/sparse/`), `tiepoint refine`, in
-//!    `WS/tiepoint/`;
+//! 3. tiepoint ([`workflow::run_tiepoint`], [`workflow::run_refine`]), the README's
+//!    pipeline as `colmap_scripts/pipeline.sh` runs it, in `WS/tiepoint/`:
+//!    `tiepoint match --single_camera_per_folder` on `WS/scene/images` (exhaustive
+//!    pairs; the same two cameras as SIFT's, SIMPLE_RADIAL, focal 1.2·max(w, h),
+//!    principal point at the centre; extra match arguments from the demo's `-- ARGS`),
+//!    one `colmap mapper` pass with [`workflow::PIPELINE_MAPPER_OPTIONS`] into
+//!    `WS/tiepoint/sparse/`, then `tiepoint refine` of its largest model into
+//!    `WS/tiepoint/refined/`;
 //! 4. both methods' largest models evaluated against the ground truth ([`evaluate`]:
 //!    camera centres aligned by a similarity, position and rotation errors,
 //!    cloud-to-cloud distance to `gt_surface.ply`); the pictures and the report are
 //!    drawn by [`figures`] and [`report`] on [`crate::report::raster`].
 //!
-//! Decisions (the measurements behind each: see
-//! `docs/decisions/300-demo-three-mapper-passes.md`):
+//! Decisions (see `docs/decisions/310-demo-runs-the-readme-pipeline.md`):
 //! - Both methods get the same images and the same camera grouping; SIFT's `mapper`
 //!   runs with COLMAP's defaults: it is the baseline.
-//! - tiepoint maps three times, because dense matching gives wrong pairs (windows of
-//!   one facade matched to the next) a few hundred verified matches, which COLMAP's
-//!   defaults accept.
-//! - First pass, [`workflow::STRONG_PASS_OPTIONS`]: only pairs of 300 or more verified
-//!   matches, which were all right on the seeds measured.
-//! - `tiepoint prune_pairs` drops the pairs whose verified matches lie more than 4 px
-//!   (median) off the epipolar lines of a first-pass model.
-//! - Second pass on the pruned copy, [`workflow::TIEPOINT_MAPPER_OPTIONS`]: thresholds
-//!   for dense sub-pixel matches (100 verified matches a pair, 60 pose inliers within
-//!   4 px, observations above 2 px filtered).
-//! - `tiepoint prune_pairs --reverify_max_error` ([`workflow::REVERIFY_MAX_ERROR`],
-//!   2 px) on the second pass's model: the pairs it contradicts get their raw matches
-//!   near its epipolar lines instead.
-//! - Third pass on the re-verified copy, [`workflow::REVERIFIED_PASS_OPTIONS`]: as the
-//!   second with COLMAP's 30 pose inliers, since only pairs of images the second model
-//!   lacks can still be wrong.
+//! - tiepoint runs exactly what a user runs (the README's pipeline, `pipeline.sh`'s
+//!   mapper options for every data set): the demo shows the tool, not a recipe with
+//!   thresholds chosen on its own scene. Wrong pairs from repeated facade structure
+//!   are `tiepoint match`'s to reject, not the demo's.
+//! - The largest model (most registered images) of each mapper run is the one
+//!   evaluated and refined.
 //!
-//! The report states both runs' options. Wall times are measured per step on this
-//! machine, in this run. An existing non-empty workspace is refused unless
+//! The report states both runs' options and every command run. Wall times are
+//! measured per step on this machine, in this run. An existing non-empty workspace is refused unless
 //! `--overwrite`, which replaces only what the demo writes ([`workflow::OUTPUTS`]).
 use std::path::PathBuf;
 use std::process::ExitStatus;

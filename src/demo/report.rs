@@ -3,10 +3,7 @@ use std::path::Path;
 
 use super::evaluate::{registered_split, Evaluated};
 use super::figures::DrawnPair;
-use super::workflow::{
-    options_text, MethodRun, REVERIFIED_PASS_OPTIONS, REVERIFY_MAX_ERROR, STRONG_PASS_OPTIONS,
-    TIEPOINT_MAPPER_OPTIONS,
-};
+use super::workflow::{options_text, MethodRun, PIPELINE_MAPPER_OPTIONS};
 use crate::eval::rendered_matches::{aerial_ground_correctness, GT_MATCH_TOLERANCE_PX};
 use crate::synthetic::render::RenderScene;
 
@@ -129,6 +126,8 @@ pub struct DemoReport<'a> {
     /// The workspace and seed of the demo command.
     pub workspace_path: &'a Path,
     pub seed: u64,
+    /// The extra `tiepoint match` arguments given after `--`.
+    pub match_args: &'a [String],
     pub scene: &'a RenderScene,
     /// [`comparison_table`] with the [`aerial_ground_line`].
     pub table: &'a str,
@@ -165,6 +164,7 @@ impl DemoReport<'_> {
                 }
             }
         }
+        md.push_str(&commands_section(self.runs));
         md.push_str("## Pictures\n\n");
         md.push_str(&self.pictures());
         md
@@ -174,13 +174,18 @@ impl DemoReport<'_> {
         let scene = self.scene;
         let o = &scene.options;
         format!(
-            "Command: `tiepoint demo --workspace_path {} --seed {}`. Scene: {} oblique aerial images \
+            "Command: `tiepoint demo --workspace_path {} --seed {}{}`. Scene: {} oblique aerial images \
              (tilt {}° from nadir, altitude about {} m, focal {} px, rolled up to ±{}° about the optical axis) \
              and {} street-level images (height {} m, focal {} px) of {}x{} px, {} buildings, \
              rendered with {}x{} supersampling in {:.1} s. Ground truth: `scene/gt/` (COLMAP text model, \
              first pixel centre at 0.5) and `scene/gt_surface.ply`.\n\n",
             self.workspace_path.display(),
             self.seed,
+            if self.match_args.is_empty() {
+                String::new()
+            } else {
+                format!(" -- {}", self.match_args.join(" "))
+            },
             scene.cameras.iter().filter(|c| c.aerial).count(),
             o.aerial_tilt_deg,
             o.aerial_altitude,
@@ -236,21 +241,33 @@ fn methods_paragraph() -> String {
         "Both methods: the same images, one camera per folder (aerial, ground; SIMPLE_RADIAL, \
          focal prior 1.2·max(w, h)), exhaustive pairs, COLMAP 3.8 `mapper`. \
          SIFT: `colmap feature_extractor` + `exhaustive_matcher` (CPU) + `mapper` with its defaults. \
-         tiepoint: `tiepoint match` (XFeat, rotation and scale search, track connection) + \
-         a first `colmap mapper` pass with `{strong}` (the strongest pairs only) + \
-         `tiepoint prune_pairs` (drops the pairs whose verified matches lie more than 4 px, \
-         median, off the epipolar lines of a first-pass model: repeated facade structure) + \
-         `colmap mapper` on the pruned copy with `{second}` (thresholds for dense sub-pixel \
-         matches; with them SIFT's matches build no model) + \
-         `tiepoint prune_pairs --reverify_max_error {px}` on that model (the pairs among its \
-         images it contradicts, or that have no verified matches, get their raw matches within \
-         {px} px of its epipolar lines instead) + `colmap mapper` on the re-verified copy with \
-         `{third}` + `tiepoint refine`. \
+         tiepoint: the README's pipeline, as `colmap_scripts/pipeline.sh` runs it: \
+         `tiepoint match --single_camera_per_folder` (XFeat, rotation and scale search, track \
+         connection, verification) + one `colmap mapper` pass with `{mapper}` + `tiepoint refine` \
+         of its largest model. \
          The largest model of each run is evaluated; camera centres are aligned to the ground \
-         truth by a least-squares similarity.\n\n",
-        strong = options_text(&STRONG_PASS_OPTIONS),
-        second = options_text(&TIEPOINT_MAPPER_OPTIONS),
-        px = REVERIFY_MAX_ERROR,
-        third = options_text(&REVERIFIED_PASS_OPTIONS),
+         truth by a least-squares similarity. The commands are listed below the table.\n\n",
+        mapper = options_text(&PIPELINE_MAPPER_OPTIONS),
     )
+}
+
+/// The "Commands" section: each run's command lines in order; a run whose commands
+/// begin a later run's (the mapper run of the refined one) is not listed twice.
+fn commands_section(runs: &[&MethodRun]) -> String {
+    let mut md = String::from("## Commands\n\n");
+    for (i, r) in runs.iter().enumerate() {
+        let repeated = runs[i + 1..]
+            .iter()
+            .any(|later| later.commands.starts_with(&r.commands));
+        if repeated || r.commands.is_empty() {
+            continue;
+        }
+        md.push_str(&format!("{}:\n\n```sh\n", r.label));
+        for c in &r.commands {
+            md.push_str(c);
+            md.push('\n');
+        }
+        md.push_str("```\n\n");
+    }
+    md
 }

@@ -1,18 +1,15 @@
-//! The demo's steps: the workspace layout, the programs it runs (each logged and
-//! timed), the mapper options of tiepoint's three passes, and the cameras of the
-//! tiepoint database. See the module docs of [`crate::demo`] for the decisions.
-use std::collections::BTreeMap;
+//! The demo's steps: the workspace layout, the programs it runs (each logged, timed
+//! and recorded as a command line for the report) and the mapper options of
+//! tiepoint's run. See the module docs of [`crate::demo`] for the decisions.
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
 use super::evaluate::{evaluate, evaluate_read, Evaluated, Truth};
 use super::{error_chain, io_error, DemoError};
-use crate::colmap::database::{CameraRecord, Database, ImageRecord};
 use crate::colmap::model::read_model;
-use crate::colmap::{CameraModel, Reconstruction};
+use crate::colmap::Reconstruction;
 use crate::refine::prune::model_folders;
-use crate::synthetic::render::RenderScene;
 
 /// What the demo writes into the workspace (all of it replaced by --overwrite).
 pub const OUTPUTS: &[&str] = &[
@@ -24,30 +21,14 @@ pub const OUTPUTS: &[&str] = &[
     "cameras_top.png",
 ];
 
-/// Options of the first mapper pass (COLMAP's defaults otherwise): only pairs of 300
-/// or more verified matches (see `docs/decisions/300-demo-three-mapper-passes.md`).
-pub const STRONG_PASS_OPTIONS: [(&str, &str); 1] = [("--Mapper.min_num_matches", "300")];
-
-/// `colmap mapper` options of tiepoint's second pass (see the module docs).
-pub const TIEPOINT_MAPPER_OPTIONS: [(&str, &str); 4] = [
-    ("--Mapper.min_num_matches", "100"),
-    ("--Mapper.abs_pose_min_num_inliers", "60"),
-    ("--Mapper.abs_pose_max_error", "4"),
-    ("--Mapper.filter_max_reproj_error", "2"),
-];
-
-/// Largest symmetric epipolar distance (pixels) of a raw match kept when the
-/// second-pass model re-verifies a pair (`prune_pairs --reverify_max_error`).
-pub const REVERIFY_MAX_ERROR: &str = "2";
-
-/// `colmap mapper` options of the third pass, on the re-verified copy: as
-/// [`TIEPOINT_MAPPER_OPTIONS`] but with COLMAP's default of 30 pose inliers. Every
-/// pair among the second-pass images now agrees with that model, so the stricter 60
-/// guarded against nothing but the pairs of images the model lacks.
-pub const REVERIFIED_PASS_OPTIONS: [(&str, &str); 3] = [
-    ("--Mapper.min_num_matches", "100"),
-    ("--Mapper.abs_pose_max_error", "4"),
-    ("--Mapper.filter_max_reproj_error", "2"),
+/// `colmap mapper` options of tiepoint's run: the four `colmap_scripts/pipeline.sh`
+/// states for every data set (COLMAP's defaults otherwise), so that the demo maps as
+/// the README's pipeline does (see `docs/decisions/310-demo-runs-the-readme-pipeline.md`).
+pub const PIPELINE_MAPPER_OPTIONS: [(&str, &str); 4] = [
+    ("--Mapper.min_num_matches", "15"),
+    ("--Mapper.tri_ignore_two_view_tracks", "1"),
+    ("--Mapper.ba_refine_principal_point", "0"),
+    ("--Mapper.extract_colors", "0"),
 ];
 
 /// The paths of a demo workspace.
@@ -102,6 +83,8 @@ pub struct Tools {
     pub tiepoint: PathBuf,
     /// XFeat weights passed to `tiepoint match`, if given.
     pub weights: Option<PathBuf>,
+    /// Extra arguments appended to `tiepoint match` (the demo's `-- ARGS`).
+    pub match_args: Vec<String>,
     /// Where the progress lines of the steps go (the CLI: stderr).
     pub progress: fn(&str),
 }
@@ -114,6 +97,8 @@ pub struct MethodRun {
     pub num_models: usize,
     /// Step names and wall times (s).
     pub times: Vec<(&'static str, f64)>,
+    /// The command line of each step run, in order (for the report).
+    pub commands: Vec<String>,
     pub evaluated: Option<Evaluated>,
     pub failure: Option<String>,
 }
@@ -125,6 +110,7 @@ impl MethodRun {
             label,
             num_models: 0,
             times: Vec::new(),
+            commands: Vec::new(),
             evaluated: None,
             failure: None,
         }
@@ -141,6 +127,7 @@ impl MethodRun {
         args: &[String],
         log: &Path,
     ) -> bool {
+        self.commands.push(command_line(prog, args));
         match run_logged(prog, args, log) {
             Ok(s) => {
                 progress(&format!("      {name}: {s:.1} s"));
@@ -195,25 +182,18 @@ pub fn options_text(options: &[(&str, &str)]) -> String {
     args.join(" ")
 }
 
-/// `tiepoint prune_pairs` of `db` against the models in `models` into `output`.
-pub fn prune_pairs_args(
-    db: &Path,
-    models: &Path,
-    output: &Path,
-    extra: &[(&str, &str)],
-) -> Vec<String> {
-    let mut args = vec![
-        "prune_pairs".to_string(),
-        "--database_path".into(),
-        p(db),
-        "--input_path".into(),
-        p(models),
-        "--output_path".into(),
-        p(output),
-        "--overwrite".into(),
-    ];
-    push_options(&mut args, extra);
-    args
+/// `prog args` as a shell command line (arguments with spaces or quotes quoted).
+pub fn command_line(prog: &Path, args: &[String]) -> String {
+    let mut line = prog.display().to_string();
+    for arg in args {
+        line.push(' ');
+        if !arg.is_empty() && !arg.contains(|c: char| c.is_whitespace() || "'\"\\$`".contains(c)) {
+            line.push_str(arg);
+        } else {
+            line.push_str(&format!("'{}'", arg.replace('\'', "'\\''")));
+        }
+    }
+    line
 }
 
 fn p(path: &Path) -> String {
@@ -272,7 +252,7 @@ pub fn run_logged(prog: &Path, args: &[String], log: &Path) -> Result<f64, DemoE
         .append(true)
         .open(log)
         .map_err(io_error("opening", log))?;
-    writeln!(file, "$ {} {}", prog.display(), args.join(" ")).map_err(io_error("writing", log))?;
+    writeln!(file, "$ {}", command_line(prog, args)).map_err(io_error("writing", log))?;
     let err_file = file.try_clone().map_err(io_error("opening", log))?;
     let t = Instant::now();
     let status = Command::new(prog)
@@ -300,51 +280,6 @@ pub fn run_logged(prog: &Path, args: &[String], log: &Path) -> Result<f64, DemoE
 /// Creates `dir/sparse` (an error names `dir`).
 pub fn create_method_dir(dir: &Path) -> Result<(), DemoError> {
     std::fs::create_dir_all(dir.join("sparse")).map_err(io_error("creating", dir))
-}
-
-/// The database of the tiepoint run gets one camera per image folder, as
-/// `colmap feature_extractor --ImageReader.single_camera_per_folder 1` creates them.
-pub fn create_cameras(db_path: &Path, scene: &RenderScene) -> Result<(), DemoError> {
-    let mut db = Database::create(db_path).map_err(|source| DemoError::CreateDatabase {
-        path: db_path.to_path_buf(),
-        source,
-    })?;
-    let mut writer = db.writer(false)?;
-    let mut folder_camera: BTreeMap<bool, u32> = BTreeMap::new();
-    for cam in &scene.cameras {
-        let camera_id = match folder_camera.get(&cam.aerial) {
-            Some(id) => *id,
-            None => {
-                let (w, h) = (f64::from(cam.width), f64::from(cam.height));
-                let id = writer.add_camera(&CameraRecord {
-                    camera_id: 0,
-                    model: CameraModel::SimpleRadial,
-                    width: u64::from(cam.width),
-                    height: u64::from(cam.height),
-                    params: vec![
-                        crate::colmap::default_focal_length(
-                            u64::from(cam.width),
-                            u64::from(cam.height),
-                        ),
-                        0.5 * w,
-                        0.5 * h,
-                        0.0,
-                    ],
-                    prior_focal_length: false,
-                })?;
-                folder_camera.insert(cam.aerial, id);
-                id
-            }
-        };
-        writer.add_image(&ImageRecord {
-            image_id: 0,
-            name: cam.name.clone(),
-            camera_id,
-            priors: None,
-        })?;
-    }
-    writer.commit()?;
-    Ok(())
 }
 
 /// Counts the mapper's models and evaluates the one with most registered images.
@@ -416,140 +351,63 @@ pub fn run_sift(ws: &Workspace, tools: &Tools, truth: &Truth) -> MethodRun {
     sift
 }
 
-/// tiepoint's run up to its final mapper pass.
+/// tiepoint's run up to its mapper.
 #[derive(Debug)]
 pub struct TiepointRun {
-    /// The steps and the evaluated model of the final mapper pass.
+    /// The steps and the evaluated (largest) model of the mapper.
     pub mapper: MethodRun,
-    /// The database the final pass mapped from (what `tiepoint refine` reads).
+    /// The database the mapper read (what `tiepoint refine` reads).
     pub mapper_db: PathBuf,
 }
 
-/// tiepoint: `tiepoint match`, the three mapper passes with `prune_pairs` between
-/// them (see the module docs), then the evaluation of the final pass's largest model.
-/// The tiepoint database must hold the cameras ([`create_cameras`]).
-pub fn run_tiepoint(
-    ws: &Workspace,
-    tools: &Tools,
-    scene: &RenderScene,
-    truth: &Truth,
-) -> Result<TiepointRun, DemoError> {
-    let mut run = MethodRun::new("tiepoint (mapper)");
-    let (mut ok, mut mapper_db) = match_and_prune(&mut run, ws, tools, scene)?;
-    // The second pass; its model re-verifies the pairs among its images, and the
-    // third pass maps from those.
-    let (tp_dir, log) = (&ws.tiepoint, &ws.tiepoint_log);
-    let second_dir = tp_dir.join("second");
-    std::fs::create_dir_all(&second_dir).map_err(io_error("creating", &second_dir))?;
-    let second_args = mapper_args(
-        &mapper_db,
-        &ws.images,
-        &second_dir,
-        &TIEPOINT_MAPPER_OPTIONS,
-    );
-    ok = ok && run.run_step(tools.progress, "mapper", &tools.colmap, &second_args, log);
-    let mut final_dir = second_dir.clone();
-    if ok && !model_folders(&second_dir).is_empty() {
-        let reverified_db = tp_dir.join("reverified.db");
-        let reverify_args = prune_pairs_args(
-            &mapper_db,
-            &second_dir,
-            &reverified_db,
-            &[("--reverify_max_error", REVERIFY_MAX_ERROR)],
-        );
-        let third_args = mapper_args(
-            &reverified_db,
-            &ws.images,
-            &tp_dir.join("sparse"),
-            &REVERIFIED_PASS_OPTIONS,
-        );
-        ok = run.run_step(
-            tools.progress,
-            "tiepoint prune_pairs (re-verify)",
-            &tools.tiepoint,
-            &reverify_args,
-            log,
-        ) && run.run_step(
-            tools.progress,
-            "mapper (re-verified)",
-            &tools.colmap,
-            &third_args,
-            log,
-        );
-        if ok {
-            mapper_db = reverified_db;
-            final_dir = tp_dir.join("sparse");
-        }
-    } else if ok {
-        (tools.progress)("      mapper built no model: no pairs re-verified");
-    }
-    if ok {
-        finish_method(&mut run, &final_dir, truth);
-    }
-    Ok(TiepointRun {
-        mapper: run,
-        mapper_db,
-    })
-}
-
-/// `tiepoint match`, a first mapper pass on the strongest pairs only, and
-/// `tiepoint prune_pairs` of the pairs its models contradict into a copy of the
-/// database. Returns whether every step succeeded and the database to map next.
-fn match_and_prune(
-    run: &mut MethodRun,
-    ws: &Workspace,
-    tools: &Tools,
-    scene: &RenderScene,
-) -> Result<(bool, PathBuf), DemoError> {
-    let (tp_dir, tp_db, log) = (&ws.tiepoint, &ws.tiepoint_db, &ws.tiepoint_log);
-    let mut match_args = vec![
+/// `tiepoint match` arguments: the README's plain pipeline on the rendered image folder
+/// (`--single_camera_per_folder`: one camera for `aerial/`, one for `ground/`, as
+/// SIFT's `feature_extractor` gets), the weights if given, then the extra arguments.
+pub fn match_args(ws: &Workspace, tools: &Tools) -> Vec<String> {
+    let mut args = vec![
         "match".to_string(),
         "--database_path".into(),
-        p(tp_db),
+        p(&ws.tiepoint_db),
         "--image_path".into(),
         p(&ws.images),
-        "--max_image_size".into(),
-        scene.options.width.max(scene.options.height).to_string(),
+        "--single_camera_per_folder".into(),
     ];
     if let Some(w) = &tools.weights {
-        match_args.push("--weights".into());
-        match_args.push(p(w));
+        args.push("--weights".into());
+        args.push(p(w));
     }
-    let strong_dir = tp_dir.join("strong");
-    std::fs::create_dir_all(&strong_dir).map_err(io_error("creating", &strong_dir))?;
-    let pruned_db = tp_dir.join("pruned.db");
-    let strong_args = mapper_args(tp_db, &ws.images, &strong_dir, &STRONG_PASS_OPTIONS);
-    let prune_args = prune_pairs_args(tp_db, &strong_dir, &pruned_db, &[]);
-    let mut ok = run.run_step(
+    args.extend(tools.match_args.iter().cloned());
+    args
+}
+
+/// tiepoint as the README's pipeline runs it: `tiepoint match`, one `colmap mapper`
+/// pass with [`PIPELINE_MAPPER_OPTIONS`] into `WS/tiepoint/sparse`, then the
+/// evaluation of its largest model (which [`run_refine`] refines). `WS/tiepoint/sparse`
+/// must exist ([`create_method_dir`]).
+pub fn run_tiepoint(ws: &Workspace, tools: &Tools, truth: &Truth) -> TiepointRun {
+    let mut run = MethodRun::new("tiepoint (mapper)");
+    let log = &ws.tiepoint_log;
+    let sparse = ws.tiepoint.join("sparse");
+    let mapper = mapper_args(
+        &ws.tiepoint_db,
+        &ws.images,
+        &sparse,
+        &PIPELINE_MAPPER_OPTIONS,
+    );
+    let ok = run.run_step(
         tools.progress,
         "tiepoint match",
         &tools.tiepoint,
-        &match_args,
+        &match_args(ws, tools),
         log,
-    ) && run.run_step(
-        tools.progress,
-        "mapper (strong pairs)",
-        &tools.colmap,
-        &strong_args,
-        log,
-    );
-    // Without a first-pass model there is nothing to check the pairs against.
-    let mut mapper_db = tp_db.clone();
-    if ok && !model_folders(&strong_dir).is_empty() {
-        ok = run.run_step(
-            tools.progress,
-            "tiepoint prune_pairs",
-            &tools.tiepoint,
-            &prune_args,
-            log,
-        );
-        if ok {
-            mapper_db = pruned_db;
-        }
-    } else if ok {
-        (tools.progress)("      mapper (strong pairs) built no model: no pairs pruned");
+    ) && run.run_step(tools.progress, "mapper", &tools.colmap, &mapper, log);
+    if ok {
+        finish_method(&mut run, &sparse, truth);
     }
-    Ok((ok, mapper_db))
+    TiepointRun {
+        mapper: run,
+        mapper_db: ws.tiepoint_db.clone(),
+    }
 }
 
 /// `tiepoint refine` of the mapper run's evaluated model into `WS/tiepoint/refined`,
@@ -560,6 +418,7 @@ pub fn run_refine(ws: &Workspace, tools: &Tools, tp: &TiepointRun, truth: &Truth
         label: "tiepoint (refined)",
         num_models: mapper.num_models,
         times: mapper.times.clone(),
+        commands: mapper.commands.clone(),
         evaluated: None,
         failure: mapper.failure.clone(),
     };
@@ -579,6 +438,9 @@ pub fn run_refine(ws: &Workspace, tools: &Tools, tp: &TiepointRun, truth: &Truth
         "--output_path".into(),
         p(&refined),
     ];
+    refined_run
+        .commands
+        .push(command_line(&tools.tiepoint, &refine_args));
     match run_logged(&tools.tiepoint, &refine_args, log) {
         Ok(s) => {
             (tools.progress)(&format!("      tiepoint refine: {s:.1} s"));
@@ -599,4 +461,38 @@ pub fn run_refine(ws: &Workspace, tools: &Tools, tp: &TiepointRun, truth: &Truth
         }
     }
     refined_run
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The demo maps as `colmap_scripts/pipeline.sh` does: each of its mapper options
+    /// with the value that script states.
+    #[test]
+    fn mapper_options_are_the_pipeline_scripts() {
+        let script = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("colmap_scripts/pipeline.sh"),
+        )
+        .unwrap();
+        for (option, value) in PIPELINE_MAPPER_OPTIONS {
+            let stated = format!("\"{option} {value}\"");
+            assert!(
+                script.contains(&stated),
+                "pipeline.sh does not pass {stated}"
+            );
+        }
+    }
+
+    #[test]
+    fn command_lines_quote_what_a_shell_would_split() {
+        let args: Vec<String> = ["match", "--image_path", "a b", "it's", ""]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        assert_eq!(
+            command_line(Path::new("/bin/tiepoint"), &args),
+            "/bin/tiepoint match --image_path 'a b' 'it'\\''s' ''"
+        );
+    }
 }
