@@ -141,15 +141,9 @@ for scene in "${scenes[@]}"; do
         gt=$demo/scene/gt
         sift_db=$demo/sift/database.db
         sift_model=$(largest_model "$demo/sift/sparse")
-        # The demo's last mapper pass: sparse/ from reverified.db when the third
-        # pass ran, else the second pass (second/) from pruned.db.
-        if [[ -e $demo/tiepoint/reverified.db ]]; then
-            tp_db=$demo/tiepoint/reverified.db
-            tp_model=$(largest_model "$demo/tiepoint/sparse")
-        else
-            tp_db=$demo/tiepoint/pruned.db
-            tp_model=$(largest_model "$demo/tiepoint/second")
-        fi
+        # The demo's one mapper pass (the README's pipeline) from its database.
+        tp_db=$demo/tiepoint/database.db
+        tp_model=$(largest_model "$demo/tiepoint/sparse")
         rows=$workspace/demo_rows
     else
         images=$strecha/$scene/images

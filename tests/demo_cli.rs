@@ -6,7 +6,25 @@
 //!   the whole demo on the default scene; checks the report, the pictures and that
 //!   tiepoint's refined model holds every aerial and ground image. Needs `colmap` and
 //!   the XFeat weights.
+//! - `tiepoint_side_runs_the_readme_pipeline_on_a_small_scene`: the demo's tiepoint
+//!   steps ([`tiepoint::demo::workflow`]) on a small rendered scene (5 aerial and 2
+//!   street-level images, about a minute on 2 cores): `match
+//!   --single_camera_per_folder` with the extra match arguments, one mapper pass with
+//!   `pipeline.sh`'s options, `refine` of the largest model. Needs `colmap` and the
+//!   weights (the CI rule of `tests/support`).
+mod support;
+
+use std::path::Path;
 use std::process::Command;
+
+use tiepoint::colmap::database::Database;
+use tiepoint::colmap::model::read_model;
+use tiepoint::demo::evaluate::Truth;
+use tiepoint::demo::workflow::{
+    create_method_dir, run_refine, run_tiepoint, Tools, Workspace, PIPELINE_MAPPER_OPTIONS,
+};
+use tiepoint::synthetic::export::write_rendered_scene;
+use tiepoint::synthetic::render::RenderOptions;
 
 #[test]
 fn demo_refuses_a_non_empty_workspace() {
@@ -14,14 +32,18 @@ fn demo_refuses_a_non_empty_workspace() {
     let ws = dir.path().join("ws");
     std::fs::create_dir(&ws).expect("mkdir");
     std::fs::write(ws.join("notes.txt"), "mine").expect("write");
-    let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
-        .args(["demo", "--workspace_path"])
-        .arg(&ws)
-        .output()
-        .expect("spawning tiepoint");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{stderr}");
-    assert!(stderr.contains("--overwrite"), "{stderr}");
+    // Also with extra match arguments after `--`, which parse as the demo's.
+    for extra in [&[][..], &["--", "--tracks", "grid:4"][..]] {
+        let out = Command::new(env!("CARGO_BIN_EXE_tiepoint"))
+            .args(["demo", "--workspace_path"])
+            .arg(&ws)
+            .args(extra)
+            .output()
+            .expect("spawning tiepoint");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {stderr}");
+        assert!(stderr.contains("--overwrite"), "{extra:?}: {stderr}");
+    }
     let entries: Vec<_> = std::fs::read_dir(&ws).expect("read").collect();
     assert_eq!(
         entries.len(),
@@ -58,6 +80,11 @@ fn demo_full_run() {
         report.contains("| metric | COLMAP SIFT | tiepoint (mapper) | tiepoint (refined) |"),
         "{report}"
     );
+    // The report states the README's pipeline as run.
+    assert!(report.contains("## Commands"), "{report}");
+    assert!(report.contains(" match --database_path "), "{report}");
+    assert!(report.contains("--single_camera_per_folder"), "{report}");
+    assert!(!report.contains("prune_pairs"), "{report}");
     for png in ["matches.png", "cameras_top.png"] {
         let img = image::open(ws.join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
         assert!(
@@ -72,4 +99,121 @@ fn demo_full_run() {
         tiepoint::colmap::model::read_model(&ws.join("tiepoint/refined")).expect("refined model");
     let gt = tiepoint::colmap::model::read_model(&ws.join("scene/gt")).expect("gt");
     assert_eq!(model.images.len(), gt.images.len(), "{stdout}");
+}
+
+/// The model folder under `sparse` with the most images (ties: the lowest index),
+/// found here by reading every model.
+fn largest(sparse: &Path) -> Option<std::path::PathBuf> {
+    let mut best: Option<(usize, u32, std::path::PathBuf)> = None;
+    for entry in std::fs::read_dir(sparse).ok()? {
+        let path = entry.ok()?.path();
+        let Some(index) = path
+            .file_name()
+            .and_then(|n| n.to_str()?.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let n = read_model(&path).ok()?.images.len();
+        let better = match &best {
+            None => true,
+            Some((bn, bi, _)) => n > *bn || (n == *bn && index < *bi),
+        };
+        if better {
+            best = Some((n, index, path));
+        }
+    }
+    best.map(|(_, _, p)| p)
+}
+
+#[test]
+fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
+    if support::weights().is_none() {
+        return;
+    }
+    let Some(colmap) = support::colmap() else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("temp dir");
+    let ws = Workspace::new(&dir.path().join("ws"));
+    let options = RenderOptions {
+        seed: 0,
+        width: 640,
+        height: 480,
+        supersampling: 1,
+        num_aerial: 5,
+        num_ground: 2,
+        aerial_focal: 640.0,
+        aerial_tilt_deg: 20.0,
+        aerial_max_roll_deg: 10.0,
+        min_supported_share: 0.0,
+        ..RenderOptions::default()
+    };
+    let scene = write_rendered_scene(&ws.scene, &options, false, |_, _, _| {}).expect("scene");
+    let truth = Truth::read(&ws).expect("truth");
+    create_method_dir(&ws.tiepoint).expect("mkdir");
+    let tools = Tools {
+        colmap,
+        tiepoint: env!("CARGO_BIN_EXE_tiepoint").into(),
+        weights: None,
+        match_args: vec!["--max_image_size".into(), "480".into()],
+        progress: |line| eprintln!("{line}"),
+    };
+    let tp = run_tiepoint(&ws, &tools, &truth);
+    let refined = run_refine(&ws, &tools, &tp, &truth);
+    assert!(tp.mapper.failure.is_none(), "{:?}", tp.mapper.failure);
+
+    // One camera per folder: the aerial images share one, the street-level another.
+    let db = Database::open_read_only(&ws.tiepoint_db).expect("database");
+    assert_eq!(db.cameras().expect("cameras").len(), 2);
+    let images = db.images().expect("images");
+    assert_eq!(images.len(), scene.cameras.len());
+    for im in &images {
+        let aerial = scene
+            .cameras
+            .iter()
+            .find(|c| c.name == im.name)
+            .expect("name")
+            .aerial;
+        let same_folder = images
+            .iter()
+            .filter(|o| o.name.starts_with("aerial/") == aerial);
+        for other in same_folder {
+            assert_eq!(
+                im.camera_id, other.camera_id,
+                "{} and {}",
+                im.name, other.name
+            );
+        }
+    }
+
+    // The commands: match with the extra arguments, one mapper pass with the
+    // script's options, refine of the largest model.
+    let commands = &refined.commands;
+    assert_eq!(commands.len(), 3, "{commands:#?}");
+    assert!(commands[0].contains(" match "), "{}", commands[0]);
+    assert!(
+        commands[0].ends_with("--single_camera_per_folder --max_image_size 480"),
+        "{}",
+        commands[0]
+    );
+    assert!(commands[1].contains(" mapper "), "{}", commands[1]);
+    for (option, value) in PIPELINE_MAPPER_OPTIONS {
+        assert!(
+            commands[1].contains(&format!("{option} {value}")),
+            "{}",
+            commands[1]
+        );
+    }
+    let model = largest(&ws.tiepoint.join("sparse")).expect("the mapper built a model");
+    assert!(
+        commands[2].contains(&format!("--input_path {} ", model.display())),
+        "{} does not refine {}",
+        commands[2],
+        model.display()
+    );
+    let evaluated = refined.evaluated.expect("the refined model evaluated");
+    assert_eq!(
+        evaluated.report.statistics.num_registered_images,
+        read_model(&model).expect("model").images.len()
+    );
 }

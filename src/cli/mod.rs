@@ -56,7 +56,7 @@ Examples:
   tiepoint synth --output_path /tmp/scene --seed 0
   tiepoint demo --workspace_path /tmp/tiepoint-demo
   tiepoint refine --database_path db.db --image_path images --input_path sparse/0 --output_path refined
-  tiepoint prune_pairs --database_path db.db --input_path strong --output_path pruned.db
+  tiepoint prune_pairs --database_path db.db --input_path sparse --output_path pruned.db
 ";
 
 #[derive(Debug, Parser)]

@@ -1,6 +1,6 @@
 //! `tiepoint prune_pairs`: writes a copy of a COLMAP database without the verified
-//! pairs that a model contradicts ([`crate::refine::pair_check`]), for a second `colmap
-//! mapper` run.
+//! pairs that a model contradicts ([`crate::refine::pair_check`]), e.g. for another
+//! `colmap mapper` run; the pipeline itself does not use it.
 //!
 //! The work is the library's ([`crate::refine::prune`]): this file turns the
 //! arguments into [`PruneOptions`], runs it and prints what it did.
@@ -14,17 +14,15 @@ use crate::refine::prune::{prune, PruneOptions};
 
 const EXAMPLES: &str = "\
 Examples:
-  # a first mapper pass on the strongest pairs, then prune, then the real pass:
-  colmap mapper --database_path db.db --image_path images --output_path strong \\
-      --Mapper.min_num_matches 300
-  tiepoint prune_pairs --database_path db.db --input_path strong --output_path pruned.db
-  colmap mapper --database_path pruned.db --image_path images --output_path sparse
-  tiepoint prune_pairs --database_path db.db --input_path strong/0 --output_path pruned.db \\
+  # the pairs a model contradicts, dropped from a copy of its database:
+  tiepoint prune_pairs --database_path db.db --input_path sparse --output_path pruned.db
+  tiepoint prune_pairs --database_path db.db --input_path sparse/0 --output_path pruned.db \\
       --max_error 2 --overwrite
-  # after that pass: re-verify the pairs among its registered images on its poses
-  tiepoint prune_pairs --database_path pruned.db --input_path sparse \\
+  # or re-verified on the model's poses instead:
+  tiepoint prune_pairs --database_path db.db --input_path sparse \\
       --output_path reverified.db --reverify_max_error 2
-  colmap mapper --database_path reverified.db --image_path images --output_path final";
+The pipeline itself needs no pruning (match, colmap mapper, refine: README.md);
+this command inspects or edits a database against a model.";
 
 /// Arguments of `tiepoint prune_pairs`.
 #[derive(Debug, Clone, Args)]
