@@ -7,8 +7,9 @@
 //!   tiepoint's refined model holds every aerial and ground image. Needs `colmap` and
 //!   the XFeat weights.
 //! - `tiepoint_side_runs_the_readme_pipeline_on_a_small_scene`: the demo's tiepoint
-//!   steps ([`tiepoint::demo::workflow`]) on a small rendered scene (5 aerial and 2
-//!   street-level images, about a minute on 2 cores): `match
+//!   steps ([`tiepoint::demo::workflow`]) on a small rendered scene (12 aerial
+//!   images at 480x360, 20° from nadir, and 2 street-level ones: COLMAP 3.8's mapper
+//!   keeps no model of fewer than 10 images; about 2 minutes on 2 cores): `match
 //!   --single_camera_per_folder` with the extra match arguments, one mapper pass with
 //!   `pipeline.sh`'s options, `refine` of the largest model. Needs `colmap` and the
 //!   weights (the CI rule of `tests/support`).
@@ -137,12 +138,12 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
     let ws = Workspace::new(&dir.path().join("ws"));
     let options = RenderOptions {
         seed: 0,
-        width: 640,
-        height: 480,
-        supersampling: 1,
-        num_aerial: 5,
+        width: 480,
+        height: 360,
+        supersampling: 2,
+        num_aerial: 12,
         num_ground: 2,
-        aerial_focal: 640.0,
+        aerial_focal: 480.0,
         aerial_tilt_deg: 20.0,
         aerial_max_roll_deg: 10.0,
         min_supported_share: 0.0,
@@ -155,10 +156,15 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
         colmap,
         tiepoint: env!("CARGO_BIN_EXE_tiepoint").into(),
         weights: None,
-        match_args: vec!["--max_image_size".into(), "480".into()],
+        match_args: vec!["--tracks".into(), "connect".into()],
         progress: |line| eprintln!("{line}"),
     };
     let tp = run_tiepoint(&ws, &tools, &truth);
+    if tp.mapper.failure.is_some() {
+        let log = std::fs::read_to_string(&ws.tiepoint_log).unwrap_or_default();
+        let tail: Vec<&str> = log.lines().rev().take(30).collect();
+        eprintln!("{}", tail.into_iter().rev().collect::<Vec<_>>().join("\n"));
+    }
     let refined = run_refine(&ws, &tools, &tp, &truth);
     assert!(tp.mapper.failure.is_none(), "{:?}", tp.mapper.failure);
 
@@ -192,7 +198,7 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
     assert_eq!(commands.len(), 3, "{commands:#?}");
     assert!(commands[0].contains(" match "), "{}", commands[0]);
     assert!(
-        commands[0].ends_with("--single_camera_per_folder --max_image_size 480"),
+        commands[0].ends_with("--single_camera_per_folder --tracks connect"),
         "{}",
         commands[0]
     );

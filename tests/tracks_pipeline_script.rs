@@ -236,3 +236,85 @@ fn largest_model_is_the_one_with_most_registered_images() {
         "pipeline.sh still names sparse/0"
     );
 }
+
+/// The rows `demo_seeds.sh` prints for a finished demo workspace it reuses (written by
+/// hand: ground truth, SIFT's two models, tiepoint's mapper and refined models), and
+/// its refusal of a workspace made with other match arguments.
+#[test]
+fn demo_seeds_table_from_a_finished_workspace() {
+    if support::colmap().is_none() {
+        return;
+    }
+    let o = run("demo_seeds.sh", &[Path::new("--help")]);
+    assert_eq!(o.status.code(), Some(0));
+    assert!(text(&o).0.contains("Usage: colmap_scripts/demo_seeds.sh"));
+    assert_eq!(
+        run("demo_seeds.sh", &[Path::new("3")]).status.code(),
+        Some(2)
+    );
+
+    let root = tempfile::tempdir().unwrap();
+    let ws = root.path().join("seed0");
+    let write = |rec: &tiepoint::colmap::Reconstruction, dir: &str| {
+        write_model(rec, &ws.join(dir), ModelFormat::Text, false).unwrap();
+    };
+    let model = |images| synthetic_model(1, &[CameraModel::SimpleRadial], images, 30, 0.0);
+    write(&model(20), "scene/gt");
+    // SIFT: the first 15 of the 20 images, exact; a smaller second model.
+    write(&model(15), "sift/sparse/0");
+    write(&model(3), "sift/sparse/1");
+    write(&model(20), "tiepoint/sparse/0");
+    // tiepoint refined: every image, img_005.png 3 units off (the scene is 12 across),
+    // the others off by what the alignment spreads of it (about 3/20).
+    let mut refined = model(20);
+    let image = refined.images.get_mut(&5).unwrap();
+    let r = tiepoint::geometry::rigid3::rotation_from_colmap_qvec(image.qvec);
+    let shift = r * nalgebra::Vector3::new(3.0, 0.0, 0.0);
+    for k in 0..3 {
+        image.tvec[k] -= shift[k];
+    }
+    write(&refined, "tiepoint/refined");
+    std::fs::write(
+        ws.join("report.md"),
+        format!(
+            "# tiepoint demo\n\nCommand: `tiepoint demo --workspace_path {} --seed 0`. Scene: made by hand.\n",
+            ws.display()
+        ),
+    )
+    .unwrap();
+
+    let seeds = |extra: &[&str]| {
+        let mut c = Command::new("bash");
+        c.arg(script("demo_seeds.sh"))
+            .arg("--root")
+            .arg(root.path())
+            .args(["0", "0"])
+            .args(extra)
+            .env("TIEPOINT_BIN", env!("CARGO_BIN_EXE_tiepoint"));
+        c.output().unwrap()
+    };
+    let o = seeds(&[]);
+    let (out, err) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{out}{err}");
+    assert!(err.contains("seed 0: reusing"), "{err}");
+    let row = out
+        .lines()
+        .find(|l| l.starts_with("| 0 |"))
+        .unwrap_or_else(|| panic!("no row for seed 0: {out}"));
+    let cells: Vec<&str> = row.trim_matches('|').split('|').map(str::trim).collect();
+    assert_eq!(cells.len(), 8, "{row}");
+    assert_eq!(cells[1], "15 / 20", "{row}");
+    assert_eq!(cells[2], "0.000 / 0.000", "{row}");
+    assert_eq!(cells[3], "0", "{row}");
+    assert_eq!(cells[4], "20 / 20", "{row}");
+    assert_eq!(cells[5], "0.000", "{row}");
+    let max: f64 = cells[6].split(" / ").nth(1).unwrap().parse().unwrap();
+    assert!(max > 1.0, "{row}");
+    assert_eq!(cells[7], "1: img_005.png", "{row}");
+
+    // Made without these match args: refused, nothing rerun.
+    let o = seeds(&["--", "--tracks", "grid:4"]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("was made with match args"), "{err}");
+}

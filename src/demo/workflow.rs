@@ -282,11 +282,18 @@ pub fn create_method_dir(dir: &Path) -> Result<(), DemoError> {
     std::fs::create_dir_all(dir.join("sparse")).map_err(io_error("creating", dir))
 }
 
-/// Counts the mapper's models and evaluates the one with most registered images.
+/// Counts the mapper's models and evaluates the one with most registered images
+/// (ties: the lowest index, as `colmap_scripts/largest_model.sh` chooses).
 pub fn finish_method(run: &mut MethodRun, sparse: &Path, truth: &Truth) {
     // The largest model is kept as read, not read again for the evaluation.
     let mut best: Option<(PathBuf, Reconstruction)> = None;
-    for dir in model_folders(sparse) {
+    let mut dirs = model_folders(sparse);
+    // The mapper's folders 0, 1, ..., 10 in numeric order (model_folders sorts names).
+    dirs.sort_by_key(|d| {
+        let index = d.file_name().and_then(|n| n.to_str()?.parse::<u64>().ok());
+        (index.unwrap_or(u64::MAX), d.clone())
+    });
+    for dir in dirs {
         if let Ok(model) = read_model(&dir) {
             run.num_models += 1;
             let n = model.images.len();
