@@ -2,7 +2,8 @@
 //! errors (an unknown `--mapper`, a missing `--from_database` included), and the
 //! refusal to touch an existing workspace (the database is left byte for byte as it
 //! was); `colmap_scripts/largest_model.sh`, which chooses the model pipeline.sh
-//! refines, on mapper output folders written by hand. The full runs need real data and take minutes; they are not part of the
+//! refines, on mapper output folders written by hand; `colmap_scripts/demo_seeds.sh`'s
+//! row for a finished demo workspace written by hand. The full runs need real data and take minutes; they are not part of the
 //! default tests (run the scripts themselves; `pycolmap_mappers` runs `pipeline.sh
 //! --mapper pycolmap` on a small rendered scene).
 mod support;
