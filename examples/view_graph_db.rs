@@ -2,7 +2,7 @@
 //! prints each pair's verdict as JSON lines (`image1 image2 kept triangles judged
 //! consistent best`): the development loop of `geometry::view_graph` without
 //! rematching. Usage: `cargo run --release --example view_graph_db -- DB [agreement
-//! neighbourhood min_chains min_agreement]`.
+//! neighbourhood min_chains max_disagreement]`.
 use std::collections::BTreeMap;
 
 use tiepoint::colmap::database::Database;
@@ -23,7 +23,7 @@ fn main() -> anyhow::Result<()> {
         options.min_chains = v as usize;
     }
     if let Some(v) = get(5)? {
-        options.min_agreement = v;
+        options.max_disagreement = v;
     }
     let images = db.images()?;
     let cameras: BTreeMap<u32, [u32; 2]> = db
@@ -80,6 +80,40 @@ fn main() -> anyhow::Result<()> {
                 "best": v.best.map(|b| (names[&b.third_image_id].clone(), b.agreeing, b.closed)),
             })
         );
+    }
+    // OUT=copy.db: a copy of the database with the dropped pairs' geometries
+    // DEGENERATE without inliers (KEEP=a file of `name1 name2` lines overrides the
+    // verdicts: only those pairs are kept).
+    if let Ok(out) = std::env::var("OUT") {
+        let keep: Option<std::collections::BTreeSet<(String, String)>> = match std::env::var("KEEP")
+        {
+            Ok(f) => Some(
+                std::fs::read_to_string(f)?
+                    .lines()
+                    .filter_map(|l| l.split_once(' '))
+                    .map(|(a, b)| (a.to_string(), b.to_string()))
+                    .collect(),
+            ),
+            Err(_) => None,
+        };
+        db.copy_to(std::path::Path::new(&out))?;
+        let mut copy = Database::open(&out)?;
+        let mut writer = copy.writer(true)?;
+        let degenerate = tiepoint::colmap::database::TwoViewGeometry::from_inliers(
+            tiepoint::colmap::database::TwoViewConfig::Degenerate,
+            Vec::new(),
+        );
+        for v in &report.pairs {
+            let (a, b) = (names[&v.image_id1].clone(), names[&v.image_id2].clone());
+            let kept = match &keep {
+                Some(k) => k.contains(&(a.clone(), b.clone())) || k.contains(&(b, a)),
+                None => v.kept,
+            };
+            if !kept {
+                writer.write_two_view_geometry(v.image_id1, v.image_id2, &degenerate)?;
+            }
+        }
+        writer.commit()?;
     }
     if let Ok(path) = std::env::var("TRIANGLES") {
         let mut out = String::new();

@@ -13,6 +13,7 @@ use crate::matcher::device::Device;
 use crate::matcher::job::{run_match_job, MatchJobOptions, SubpixelMode, VerifyMode};
 use crate::matcher::options::{RotationMode, ScaleMode};
 use crate::matcher::pair_selection::PairSpec;
+use crate::matcher::view_graph_mode::ViewGraphMode;
 use crate::tracks::TrackStrategy;
 
 const MATCH_EXAMPLES: &str = "\
@@ -73,6 +74,16 @@ pub struct MatchArgs {
     /// Geometric verification.
     #[arg(long = "verify", value_enum, default_value = "own")]
     pub verify: VerifyMode,
+    /// View-graph check after verification: transfer drops the verified pairs that
+    /// no third image confirms (repeated structure); none writes every verified pair.
+    /// Dropped pairs keep their raw matches and are named on stderr.
+    #[arg(
+        long = "view_graph",
+        visible_alias = "view-graph",
+        value_enum,
+        default_value = "transfer"
+    )]
+    pub view_graph: ViewGraphMode,
     /// In-plane rotation handling.
     #[arg(long = "rotation", value_enum, default_value = "search")]
     pub rotation: RotationMode,
@@ -144,6 +155,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         single_camera_per_folder: args.single_camera_per_folder,
         tracks,
         verify: args.verify,
+        view_graph: args.view_graph,
         rotation: args.rotation,
         scale: args.scale,
         rotation_scoring_size: args.rotation_scoring_size,

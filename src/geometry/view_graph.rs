@@ -6,30 +6,44 @@
 //! A wrong pair satisfies an epipolar geometry of its own, so no two-view test finds
 //! it; it is found around cycles (loop constraints, Zach, Klopschitz and Pollefeys,
 //! CVPR 2010). The cycle test used here is on points, not on relative poses:
-//! - For a triangle of verified pairs `(i, j, k)`, a verified match `x_i ↔ x_j` of one
-//!   edge is carried into the third image twice: from `x_j` through the pair `(j, k)`
-//!   and from `x_i` through the pair `(i, k)`. Each carry is the least-squares affine
-//!   map of that pair's verified matches nearest the point (at least
-//!   [`MIN_AFFINE_NEIGHBOURS`] within [`ViewGraphOptions::neighbourhood`] of the image
-//!   diagonal: a surface's image mapping is close to affine at that scale). The chain
-//!   closes when both carries exist, and agrees when they land within
-//!   [`ViewGraphOptions::agreement`] of the third image's diagonal.
-//! - When all three pairs are right, the carries are two images of the same surface
-//!   point and agree up to the matching error. When one pair is wrong, its match
-//!   points at different surface points and the two carries land at unrelated places:
-//!   they agree by chance with probability about `π r² / (w h)`, 0.3 % at the
-//!   default radius of 2 % of the diagonal. A triangle is consistent when at least
-//!   [`ViewGraphOptions::min_chains`] chains close and more than
-//!   [`ViewGraphOptions::min_agreement`] of them agree: a majority, against the 0.3 %
-//!   a wrong pair gives.
-//! - A pair is kept when at least one consistent triangle contains it: some third
-//!   image sees what the pair matched where both of its partners say it is. A pair
-//!   no third image confirms is dropped, as photogrammetric capture asks every
-//!   surface point to be seen in three images; a right pair whose overlap no third
-//!   image shares is the cost of that rule.
+//! - **Triangles.** For a triangle of verified pairs `(i, j, k)`, a verified match
+//!   `x_i ↔ x_j` of one edge is carried into the third image twice: from `x_j`
+//!   through the pair `(j, k)` and from `x_i` through the pair `(i, k)`. A carry
+//!   starts at the carrying pair's nearest match (within half the agreement radius,
+//!   else the point is not seen by both images and the chain does not close) and
+//!   moves its offset by the least-squares affine map of the nearest matches (at
+//!   least [`MIN_AFFINE_NEIGHBOURS`] within [`ViewGraphOptions::neighbourhood`] of the
+//!   diagonal, where a surface's image mapping is close to affine). The chain agrees
+//!   when both carries land within [`ViewGraphOptions::agreement`] of the third
+//!   image's diagonal. A wrong pair's carries land at unrelated places and agree by
+//!   chance with probability about `π r² / (w h)`, 0.3 % at 2 % of the diagonal. A
+//!   triangle is judged when [`ViewGraphOptions::min_chains`] chains close, and is
+//!   consistent when at most [`ViewGraphOptions::max_disagreement`] of them disagree.
+//! - **Correlated errors.** A consistent triangle does not prove its pairs right:
+//!   two nearly identical views (consecutive street-level photos) make the same
+//!   wrong match to a third image, so a right pair and two wrong ones agree. An
+//!   inconsistent triangle whose other two pairs are right does prove the third
+//!   wrong. So the pairs are not judged triangle by triangle but grown from trusted
+//!   ones:
+//!   1. The maximum spanning forest of the view graph by verified match count is
+//!      trusted first (the seed of rotation averaging in 1DSfM and GLOMAP): a pair
+//!      verified on the real overlap shares a whole surface, one verified on a repeat
+//!      only the part that repeats.
+//!   2. Strongest evidence first, a pair whose consistent triangles with two trusted
+//!      pairs outnumber its inconsistent ones is trusted; when there is none, the
+//!      consistent triangle of one trusted pair whose two other pairs nothing
+//!      contradicts yet, the one whose weaker new pair has most matches, trusts both.
+//!   3. A trusted pair that more triangles of trusted pairs contradict than confirm
+//!      is dropped, until none is.
+//!   Every pair not trusted at the end is dropped: no third image confirms what it
+//!   matched. A right pair whose overlap no third image shares is the cost of that
+//!   rule, which photogrammetric capture (every surface point in three images)
+//!   makes rare.
 //! - The test needs no intrinsics (only pixels), so a wrong focal length prior (EXIF
 //!   missing, COLMAP's 1.2·max(w, h)) does not affect it, and planar pairs (one facade,
-//!   whose relative pose is ambiguous) are tested like any other.
+//!   whose relative pose is ambiguous) are tested like any other. A pair whose
+//!   rotation or scale search was ambiguous is judged like any other: only the
+//!   candidate the matcher kept is verified, and the view graph decides it.
 //! - Pairs with fewer than [`ViewGraphOptions::min_inliers`] verified matches are left
 //!   as they are (COLMAP's mapper ignores them, `--Mapper.min_num_matches 15`) and
 //!   are no triangle's edge.
@@ -38,6 +52,10 @@
 //!   [`ViewGraphOptions::max_chains`] evenly spaced matches of each), so the verdict
 //!   does not depend on the order of the images. Triangles are tested in parallel and
 //!   the result is independent of the thread count.
+//!
+//! Measured in docs/decisions/190-view-graph-check.md: on Strecha it drops no pair
+//! that the ground truth calls right; on the demo scene it keeps most right pairs but
+//! also a third of the wrong ones, and the mapper's model is not yet right there.
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 
 use rayon::prelude::*;
@@ -65,9 +83,11 @@ pub struct ViewGraphOptions {
     /// A triangle is judged only when at least this many chains close (10: the
     /// agreeing fraction is then known to about ±0.15).
     pub min_chains: usize,
-    /// A consistent triangle has more than this fraction of its closed chains
-    /// agreeing (0.5: a majority).
-    pub min_agreement: f64,
+    /// A consistent triangle has at most this fraction of its closed chains
+    /// disagreeing (0.1: nine in ten carried matches land where the third pair says;
+    /// a wrong pair's land there by chance, 0.3 %, and a confusion that two pairs
+    /// share only partly leaves more than one in ten astray).
+    pub max_disagreement: f64,
     /// Matches of each edge carried per triangle, at most (evenly spaced).
     pub max_chains: usize,
     /// Pairs with fewer verified matches are neither checked nor used (15, COLMAP's
@@ -81,7 +101,7 @@ impl Default for ViewGraphOptions {
             agreement: 0.02,
             neighbourhood: 0.05,
             min_chains: 10,
-            min_agreement: 0.5,
+            max_disagreement: 0.1,
             max_chains: 100,
             min_inliers: 15,
         }
@@ -110,10 +130,10 @@ impl ViewGraphOptions {
             "at least 1",
         )?;
         require(
-            (0.0..1.0).contains(&self.min_agreement),
-            "view_graph.min_agreement",
-            self.min_agreement,
-            "in [0, 1)",
+            self.max_disagreement > 0.0 && self.max_disagreement < 1.0,
+            "view_graph.max_disagreement",
+            self.max_disagreement,
+            "in (0, 1)",
         )?;
         require(
             self.max_chains >= 1,
@@ -172,6 +192,8 @@ pub struct ViewGraphReport {
     /// One per checked pair (pairs with at least `min_inliers` verified matches), in
     /// the input's order.
     pub pairs: Vec<PairVerdict>,
+    /// Wall time of the check (seconds).
+    pub seconds: f64,
     /// Every triangle `i < j < k` and its chains.
     #[serde(skip)]
     pub triangle_chains: Vec<([u32; 3], TriangleChains)>,
@@ -189,6 +211,8 @@ struct IndexedPair {
     /// Grids over the points of image 1 and of image 2.
     grids: [Grid; 2],
     points: [Vec<[f64; 2]>; 2],
+    /// Per side: how far (pixels) a carried point may be from the nearest match.
+    reach: [f64; 2],
 }
 
 /// A uniform grid over points, for neighbourhood queries.
@@ -237,13 +261,14 @@ impl Grid {
 }
 
 impl IndexedPair {
-    fn new(p: &PairPoints, cells: [f64; 2]) -> Self {
+    fn new(p: &PairPoints, cells: [f64; 2], reach: [f64; 2]) -> Self {
         IndexedPair {
             grids: [
                 Grid::new(&p.points1, cells[0]),
                 Grid::new(&p.points2, cells[1]),
             ],
             points: [p.points1.clone(), p.points2.clone()],
+            reach,
         }
     }
 
@@ -256,17 +281,33 @@ impl IndexedPair {
         if near.len() < MIN_AFFINE_NEIGHBOURS {
             return None;
         }
-        affine_carry(near.iter().map(|&k| (src[k as usize], dst[k as usize])), q)
+        // The nearest match carries the point, the local affine map only its offset
+        // from that match: a point at a match lands on its partner exactly, however
+        // the neighbourhood mixes surfaces.
+        let n0 = near[0] as usize;
+        // A point farther from every match of the pair is not seen by both of its
+        // images (occluded, outside the overlap): no carry.
+        if (q[0] - src[n0][0]).hypot(q[1] - src[n0][1]) > self.reach[from] {
+            return None;
+        }
+        let jacobian =
+            affine_jacobian(near.iter().map(|&k| (src[k as usize], dst[k as usize])), q)?;
+        let (du, dv) = (q[0] - src[n0][0], q[1] - src[n0][1]);
+        Some([
+            dst[n0][0] + jacobian[0][0] * du + jacobian[0][1] * dv,
+            dst[n0][1] + jacobian[1][0] * du + jacobian[1][1] * dv,
+        ])
     }
 }
 
-/// The least-squares affine map of `pairs` (source → destination) applied to `q`,
-/// with coordinates centred on `q` for conditioning; `None` when the source points
+/// The linear part (`[[∂x'/∂x, ∂x'/∂y], [∂y'/∂x, ∂y'/∂y]]`) of the least-squares
+/// affine map of `pairs` (source → destination), with coordinates centred on `q`
+/// for conditioning; `None` when the source points
 /// are (nearly) collinear.
-fn affine_carry(
+fn affine_jacobian(
     pairs: impl Iterator<Item = ([f64; 2], [f64; 2])>,
     q: &[f64; 2],
-) -> Option<[f64; 2]> {
+) -> Option<[[f64; 2]; 2]> {
     // Normal equations of [u v 1] · A = [x' y'], u = x − q.
     let mut m = nalgebra::Matrix3::<f64>::zeros();
     let mut b = nalgebra::Matrix3x2::<f64>::zeros();
@@ -289,8 +330,8 @@ fn affine_carry(
         return None;
     }
     let a = m.lu().solve(&b)?;
-    // At u = 0 the prediction is the constant row.
-    Some([a[(2, 0)], a[(2, 1)]])
+    // Row r of A multiplies coordinate r of the source; column c gives output c.
+    Some([[a[(0, 0)], a[(1, 0)]], [a[(0, 1)], a[(1, 1)]]])
 }
 
 /// Evenly spaced indices, at most `n` of `len`.
@@ -307,6 +348,7 @@ pub fn check_view_graph(
     options: &ViewGraphOptions,
 ) -> Result<ViewGraphReport, InvalidOption> {
     options.check()?;
+    let started = std::time::Instant::now();
     let diagonal = |id: u32| -> f64 {
         let s = sizes.get(&id).copied().unwrap_or([1, 1]);
         f64::from(s[0]).hypot(f64::from(s[1]))
@@ -325,20 +367,22 @@ pub fn check_view_graph(
             judged_triangles: 0,
             consistent_triangles: 0,
             pairs: Vec::new(),
+            seconds: 0.0,
             triangle_chains: Vec::new(),
         });
     }
     let indexed: BTreeMap<(u32, u32), IndexedPair> = used
         .par_iter()
         .map(|&k| {
-            let p = &pairs[k];
-            let cells = [
-                options.neighbourhood * diagonal(p.image_id1),
-                options.neighbourhood * diagonal(p.image_id2),
-            ];
+            let p = oriented(&pairs[k]);
+            let (d1, d2) = (diagonal(p.image_id1), diagonal(p.image_id2));
+            let cells = [options.neighbourhood * d1, options.neighbourhood * d2];
+            // Half the agreement radius: the carry's own extrapolation stays within
+            // the tolerance of the test.
+            let reach = [0.5 * options.agreement * d1, 0.5 * options.agreement * d2];
             (
-                (p.image_id1.min(p.image_id2), p.image_id1.max(p.image_id2)),
-                IndexedPair::new(&oriented(p), cells),
+                (p.image_id1, p.image_id2),
+                IndexedPair::new(&p, cells, reach),
             )
         })
         .collect();
@@ -347,7 +391,9 @@ pub fn check_view_graph(
         .par_iter()
         .map(|&t| test_triangle(&indexed, t, options, &diagonal))
         .collect();
-    Ok(verdicts(pairs, &used, (&triangles, &results), options))
+    let mut report = verdicts(pairs, &used, (&triangles, &results), options);
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(report)
 }
 
 /// `p` with `image_id1 < image_id2`.
@@ -443,7 +489,7 @@ enum TriangleState {
 fn state_of(r: &TriangleChains, options: &ViewGraphOptions) -> TriangleState {
     if r.closed < options.min_chains {
         TriangleState::Unjudged
-    } else if r.agreeing as f64 > options.min_agreement * r.closed as f64 {
+    } else if (r.closed - r.agreeing) as f64 <= options.max_disagreement * r.closed as f64 {
         TriangleState::Consistent
     } else {
         TriangleState::Inconsistent
@@ -493,6 +539,27 @@ impl Growth<'_> {
                 (support - conflict, self.inliers[k], std::cmp::Reverse(k))
             })
     }
+
+    /// The consistent triangle of one trusted pair whose other two pairs no triangle
+    /// of two trusted pairs contradicts yet, the one whose weaker new pair is
+    /// strongest: the two pairs confirm each other through the trusted one.
+    fn joining_triangle(&self) -> Option<usize> {
+        (0..self.triangles.len())
+            .filter(|&t| {
+                let (e, _, state) = self.triangles[t];
+                state == TriangleState::Consistent
+                    && e.iter().filter(|&&k| self.trusted[k]).count() == 1
+                    && e.iter().all(|&k| self.trusted[k] || self.votes[k].1 == 0)
+            })
+            .max_by_key(|&t| {
+                let e = self.triangles[t].0;
+                let new = e
+                    .iter()
+                    .filter(|&&k| !self.trusted[k])
+                    .map(|&k| self.inliers[k]);
+                (new.min(), std::cmp::Reverse(t))
+            })
+    }
 }
 
 /// The trusted pairs: first the maximum spanning forest of the view graph by
@@ -522,8 +589,16 @@ fn grow_trusted(
     for k in maximum_spanning_forest(keys, inliers) {
         g.add(k);
     }
-    while let Some(k) = g.confirmed_pair() {
-        g.add(k);
+    loop {
+        if let Some(k) = g.confirmed_pair() {
+            g.add(k);
+        } else if let Some(t) = g.joining_triangle() {
+            for k in triangles[t].0 {
+                g.add(k);
+            }
+        } else {
+            break;
+        }
     }
     let mut trusted = g.trusted;
     loop {
@@ -602,7 +677,7 @@ fn verdicts(
     let (mut judged, mut consistent) = (0, 0);
     let is_judged = |r: &TriangleChains| r.closed >= options.min_chains;
     let is_consistent = |r: &TriangleChains| {
-        is_judged(r) && r.agreeing as f64 > options.min_agreement * r.closed as f64
+        is_judged(r) && (r.closed - r.agreeing) as f64 <= options.max_disagreement * r.closed as f64
     };
     for (&[i, j, k], r) in triangles.iter().zip(results) {
         judged += usize::from(is_judged(r));
@@ -670,6 +745,7 @@ fn verdicts(
         judged_triangles: judged,
         consistent_triangles: consistent,
         pairs: used.iter().map(|&k| verdict_of(&pairs[k])).collect(),
+        seconds: 0.0,
         triangle_chains: triangles
             .iter()
             .copied()

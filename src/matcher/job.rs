@@ -52,10 +52,11 @@ use crate::matcher::store::{MatchStore, StoreError};
 use crate::matcher::subpixel::{
     refine_pair_subpixel, to_gray8, PairPoints, SubpixelOptions, SubpixelStats,
 };
+use crate::matcher::view_graph_mode::{self, ViewGraphMode};
 use crate::matcher::weights_path::{resolve_weights, WeightsPathError};
 use crate::tracks::encoding::EncodingError;
 use crate::tracks::writer::{write_raw_matches, WriterError};
-use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked, PairMatches};
+use crate::tracks::{apply, read_pair_file, write_pair_file, write_tracked_checked, PairMatches};
 use crate::tracks::{TrackStats, TrackStrategy, TracksError, VerifyOptions};
 use crate::util::fs::{write_bytes_atomically, FsError};
 use crate::util::hash::fnv1a64;
@@ -102,6 +103,9 @@ pub struct MatchJobOptions {
     pub single_camera_per_folder: bool,
     pub tracks: TrackStrategy,
     pub verify: VerifyMode,
+    /// The view-graph check between verification and writing (tiepoint's own
+    /// verification only).
+    pub view_graph: ViewGraphMode,
     pub rotation: RotationMode,
     pub scale: ScaleMode,
     /// Longest side of the rotation search's images (default 256, at most
@@ -775,6 +779,24 @@ impl PairMatcher<'_> {
     }
 }
 
+/// Verifies with tiepoint's own verification and, unless `mode` is none, the
+/// view-graph check, then writes.
+fn write_own(
+    db: &mut Database,
+    tracked: &crate::tracks::TrackedMatches,
+    mode: ViewGraphMode,
+    replace: bool,
+) -> Result<crate::tracks::WriteSummary, WriterError> {
+    let verify = VerifyOptions::default();
+    match mode {
+        ViewGraphMode::Transfer => {
+            let check = crate::geometry::view_graph::ViewGraphOptions::default();
+            write_tracked_checked(db, tracked, &verify, &check, replace)
+        }
+        ViewGraphMode::None => crate::tracks::write_tracked(db, tracked, &verify, replace),
+    }
+}
+
 /// Applies the track strategy and writes keypoints and matches (verified by tiepoint,
 /// or raw ones COLMAP then verifies) in one transaction.
 fn write_pairs(
@@ -828,6 +850,9 @@ fn write_pairs(
             summary.images,
             tracked.pairs.len()
         );
+        if options.view_graph != ViewGraphMode::None {
+            eprintln!("note: the view-graph check runs on tiepoint's own verification; with --verify colmap it does not run");
+        }
         if options.stats_path.is_some() {
             eprintln!("note: --stats_path describes tiepoint's own verification; with --verify colmap it is not written");
         }
@@ -835,10 +860,23 @@ fn write_pairs(
         times.add(Stage::VerifyAndWrite, verify_started.elapsed());
         return verified;
     }
-    let summary =
-        write_tracked(db, &tracked, &VerifyOptions::default(), replace).map_err(write_error)?;
+    let summary = write_own(db, &tracked, options.view_graph, replace).map_err(write_error)?;
     ledger.after_write(&names, &tracked.keypoints)?;
-    times.add(Stage::VerifyAndWrite, verify_started.elapsed());
+    let view_graph = summary.view_graph.as_ref().map(|r| {
+        let seconds = r.seconds;
+        (view_graph_mode::report(r, &names, seconds), seconds)
+    });
+    let check_s = view_graph.as_ref().map_or(0.0, |v| v.1);
+    times.add(
+        Stage::ViewGraph,
+        std::time::Duration::from_secs_f64(check_s),
+    );
+    times.add(
+        Stage::VerifyAndWrite,
+        verify_started
+            .elapsed()
+            .saturating_sub(std::time::Duration::from_secs_f64(check_s)),
+    );
     let inliers: usize = summary.verifications.iter().map(|v| v.num_inliers()).sum();
     eprintln!(
         "wrote {} keypoints of {} images, {} pairs, {} verified matches ({:.1} per pair)",
@@ -851,7 +889,11 @@ fn write_pairs(
     let stats = TrackStats::new(options.tracks, &tracked, &summary);
     eprintln!("{stats}\n  strategy time:        {tracks_s:.2} s");
     if let Some(path) = &options.stats_path {
-        let json = with_stage_seconds(&stats, times.to_json(started.elapsed()));
+        let json = with_stage_seconds(
+            &stats,
+            times.to_json(started.elapsed()),
+            view_graph.map(|v| v.0),
+        );
         write_bytes_atomically(path, json.as_bytes()).map_err(|source| {
             MatchJobError::WriteStats {
                 path: path.clone(),
@@ -862,12 +904,20 @@ fn write_pairs(
     Ok(())
 }
 
-/// The statistics `stats` as JSON with the key `stage_seconds` added (the wall
-/// time by stage up to writing it).
-fn with_stage_seconds(stats: &TrackStats, stages: serde_json::Value) -> String {
+/// The statistics `stats` as JSON with the keys `stage_seconds` (the wall time by
+/// stage up to writing it) and `view_graph` (the check's result; null when off).
+fn with_stage_seconds(
+    stats: &TrackStats,
+    stages: serde_json::Value,
+    view_graph: Option<serde_json::Value>,
+) -> String {
     let mut value = serde_json::to_value(stats).unwrap_or_default();
     if let serde_json::Value::Object(map) = &mut value {
         map.insert("stage_seconds".into(), stages);
+        map.insert(
+            "view_graph".into(),
+            view_graph.unwrap_or(serde_json::Value::Null),
+        );
     }
     // A map of numbers and strings always serialises.
     let mut out = serde_json::to_string_pretty(&value).unwrap_or_default();

@@ -37,4 +37,5 @@ pub mod scoring;
 pub mod stage_time;
 pub mod store;
 pub mod subpixel;
+pub mod view_graph_mode;
 pub mod weights_path;

@@ -23,11 +23,12 @@ pub enum Stage {
     Subpixel,
     PairStore,
     TrackConnection,
+    ViewGraph,
     VerifyAndWrite,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 11] = [
+    pub const ALL: [Stage; 12] = [
         Stage::Decode,
         Stage::Backbone,
         Stage::FeatureStore,
@@ -38,6 +39,7 @@ impl Stage {
         Stage::Subpixel,
         Stage::PairStore,
         Stage::TrackConnection,
+        Stage::ViewGraph,
         Stage::VerifyAndWrite,
     ];
 
@@ -57,6 +59,7 @@ impl Stage {
             Stage::Subpixel => "sub-pixel stage",
             Stage::PairStore => "pair store",
             Stage::TrackConnection => "track connection",
+            Stage::ViewGraph => "view-graph check",
             Stage::VerifyAndWrite => "verification and writing",
         }
     }

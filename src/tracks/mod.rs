@@ -46,7 +46,10 @@ pub use encoding::{
 };
 pub use quantize::{grid, per_pair};
 pub use stats::TrackStats;
-pub use writer::{write_tracked, PairVerification, VerifyOptions, WriteSummary, WriterError};
+pub use writer::{
+    write_tracked, write_tracked_checked, PairVerification, VerifyOptions, WriteSummary,
+    WriterError,
+};
 
 /// The matches of one image pair, as the matcher produces and the match store keeps
 /// them.

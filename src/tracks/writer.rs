@@ -8,6 +8,10 @@
 //!   the mapper ignores them itself.
 //! - Pairs are verified in parallel; sampling is seeded per pair, so the result is
 //!   the same whatever the thread count.
+//! - With a view-graph check ([`crate::geometry::view_graph`]), it runs on every
+//!   pair's verified matches before anything is written; a pair it drops keeps its
+//!   raw matches and gets a DEGENERATE geometry without inliers, so the mapper
+//!   ignores it and nothing is lost.
 //! - Everything is one transaction: keypoints of every image of the input, the raw
 //!   (strategy) matches and the verified geometry of every pair. Cameras and images
 //!   are only read, never written; each image must exist and its camera must have
@@ -32,6 +36,9 @@ use crate::colmap::database::{
 use crate::geometry::two_view::TwoViewError;
 pub use crate::geometry::verify::VerifyOptions;
 use crate::geometry::verify::{self, CameraIntrinsics, PairInput, VerifyError};
+use crate::geometry::view_graph::{
+    check_view_graph, PairPoints, ViewGraphOptions, ViewGraphReport,
+};
 
 /// The verification of one pair.
 #[derive(Debug, Clone, PartialEq)]
@@ -65,6 +72,9 @@ pub struct WriteSummary {
     pub keypoints: usize,
     /// Pairs not in the input that were cleared because their keypoints changed.
     pub cleared_pairs: Vec<(u32, u32)>,
+    /// The view-graph check, when it ran; the geometries in `verifications` are the
+    /// ones written (a dropped pair's is DEGENERATE without inliers).
+    pub view_graph: Option<ViewGraphReport>,
     pub report: WriteReport,
 }
 
@@ -119,7 +129,19 @@ pub fn write_tracked(
     options: &VerifyOptions,
     overwrite: bool,
 ) -> Result<WriteSummary, WriterError> {
-    write_pairs(db, tracked, Some(options), overwrite)
+    write_pairs(db, tracked, Some(options), None, overwrite)
+}
+
+/// [`write_tracked`] with the view-graph check of `view_graph` between verification
+/// and writing (see the module docs).
+pub fn write_tracked_checked(
+    db: &mut Database,
+    tracked: &TrackedMatches,
+    options: &VerifyOptions,
+    view_graph: &ViewGraphOptions,
+    overwrite: bool,
+) -> Result<WriteSummary, WriterError> {
+    write_pairs(db, tracked, Some(options), Some(view_graph), overwrite)
 }
 
 /// Writes keypoints and raw matches only, for a verification that runs elsewhere
@@ -132,29 +154,81 @@ pub fn write_raw_matches(
     tracked: &TrackedMatches,
     overwrite: bool,
 ) -> Result<WriteSummary, WriterError> {
-    write_pairs(db, tracked, None, overwrite)
+    write_pairs(db, tracked, None, None, overwrite)
+}
+
+/// Runs the view-graph check on the verified matches of `verifications` and
+/// replaces the geometry of every pair it drops by a DEGENERATE one without inliers.
+fn check_and_drop(
+    tracked: &TrackedMatches,
+    verifications: &mut [PairVerification],
+    options: &ViewGraphOptions,
+) -> Result<ViewGraphReport, WriterError> {
+    let points = |id: u32, k: u32| -> [f64; 2] {
+        let p = tracked.keypoints[&id][k as usize];
+        [f64::from(p[0]), f64::from(p[1])]
+    };
+    let pairs: Vec<PairPoints> = verifications
+        .iter()
+        .map(|v| PairPoints {
+            image_id1: v.image_id1,
+            image_id2: v.image_id2,
+            points1: v
+                .geometry
+                .inlier_matches
+                .iter()
+                .map(|m| points(v.image_id1, m[0]))
+                .collect(),
+            points2: v
+                .geometry
+                .inlier_matches
+                .iter()
+                .map(|m| points(v.image_id2, m[1]))
+                .collect(),
+        })
+        .collect();
+    let report = check_view_graph(&pairs, &tracked.image_sizes, options)?;
+    let dropped: BTreeSet<(u32, u32)> = report
+        .dropped()
+        .map(|p| (p.image_id1, p.image_id2))
+        .collect();
+    for v in verifications.iter_mut() {
+        if dropped.contains(&(v.image_id1, v.image_id2)) {
+            v.geometry = TwoViewGeometry::from_inliers(TwoViewConfig::Degenerate, Vec::new());
+            v.epipolar_error_sum_px = None;
+        }
+    }
+    Ok(report)
 }
 
 fn write_pairs(
     db: &mut Database,
     tracked: &TrackedMatches,
     verify: Option<&VerifyOptions>,
+    view_graph: Option<&ViewGraphOptions>,
     overwrite: bool,
 ) -> Result<WriteSummary, WriterError> {
     if let Some(options) = verify {
+        options.check()?;
+    }
+    if let Some(options) = view_graph {
         options.check()?;
     }
     let calibrated = verify.is_some_and(|o| o.calibrated);
     let path = db.path().to_path_buf();
     check_indices(tracked)?;
     let intrinsics = read_cameras(db, tracked, calibrated)?;
-    let verifications: Vec<PairVerification> = match verify {
+    let mut verifications: Vec<PairVerification> = match verify {
         Some(options) => tracked
             .pairs
             .par_iter()
             .map(|p| verify_pair(&path, tracked, p, options, &intrinsics))
             .collect::<Result<_, _>>()?,
         None => Vec::new(),
+    };
+    let view_graph = match (verify, view_graph) {
+        (Some(_), Some(options)) => Some(check_and_drop(tracked, &mut verifications, options)?),
+        _ => None,
     };
 
     let stale = if overwrite {
@@ -197,6 +271,7 @@ fn write_pairs(
         images: tracked.keypoints.len(),
         keypoints,
         cleared_pairs: stale.into_iter().collect(),
+        view_graph,
         report,
     })
 }
