@@ -76,7 +76,9 @@ pub fn assert_colmap_reads(db: &Path) {
         c.query_row(&format!("SELECT COUNT(*) FROM {table}"), [], |r| r.get(0))
             .unwrap()
     };
-    for table in ["images", "keypoints", "two_view_geometries"] {
+    // `database_merger` copies no geometry without inliers (a pair verification or
+    // the view-graph check rejected), so those rows are not counted.
+    for table in ["images", "keypoints", "two_view_geometries WHERE rows > 0"] {
         assert_eq!(
             count(db, table),
             count(&merged, table),
