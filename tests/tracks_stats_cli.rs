@@ -118,8 +118,14 @@ fn stats_match_the_database_and_switching_strategy_reuses_the_store() {
         assert_eq!(stats["strategy"], *tracks);
         // One pair: the view-graph check has no third image and drops nothing.
         assert_eq!(stats["view_graph"]["ran"], false, "{}", stats["view_graph"]);
-        assert_eq!(stats["view_graph"]["dropped"].as_array().map(Vec::len), Some(0));
-        assert!(stderr.contains("view-graph check: fewer than three images"), "{stderr}");
+        assert_eq!(
+            stats["view_graph"]["dropped"].as_array().map(Vec::len),
+            Some(0)
+        );
+        assert!(
+            stderr.contains("view-graph check: fewer than three images"),
+            "{stderr}"
+        );
         let (inliers, fine, epipolar) = from_database(&db);
         assert!(
             inliers > 100,
