@@ -80,9 +80,9 @@ pub struct ViewGraphOptions {
     /// matches fit a local affine map (0.05: the scale at which a surface's image
     /// mapping is close to affine).
     pub neighbourhood: f64,
-    /// A triangle is judged only when at least this many chains close (5: five
-    /// chance agreements at 0.3 % each have a probability of 2·10⁻¹³, so a few
-    /// chains suffice for the small match sets of small or weakly textured images).
+    /// A triangle is judged only when at least this many chains close (10: one
+    /// disagreeing chain then is the 10 % allowed, so a single stray match does not
+    /// make a right triangle inconsistent).
     pub min_chains: usize,
     /// A consistent triangle has at most this fraction of its closed chains
     /// disagreeing (0.1: nine in ten carried matches land where the third pair says;
@@ -101,7 +101,7 @@ impl Default for ViewGraphOptions {
         ViewGraphOptions {
             agreement: 0.02,
             neighbourhood: 0.05,
-            min_chains: 5,
+            min_chains: 10,
             max_disagreement: 0.1,
             max_chains: 100,
             min_inliers: 15,
