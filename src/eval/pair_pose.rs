@@ -22,7 +22,7 @@ use nalgebra::Vector2;
 use super::gt::GtCamera;
 use crate::geometry::rigid3::{angle_between_directions_deg, rotation_angle_between_deg};
 use crate::geometry::two_view::{
-    essential_from_pose, estimate_essential_ransac, pose_from_essential,
+    essential_from_pose, estimate_essential_ransac, mean_epipolar_distance_px, pose_from_essential,
     symmetric_epipolar_distance_sq, RansacOptions, TwoViewError,
 };
 use crate::geometry::Rigid3;
@@ -148,17 +148,7 @@ fn median_epipolar_px(
     let mut distances: Vec<f64> = normalized1
         .iter()
         .zip(normalized2)
-        .map(|(a, b)| {
-            let (h1, h2) = (a.push(1.0), b.push(1.0));
-            let (l2, l1) = (e * h1, e.transpose() * h2);
-            let r = h2.dot(&l2).abs();
-            let d = 0.5 * (r / l1.x.hypot(l1.y) * f1 + r / l2.x.hypot(l2.y) * f2);
-            if d.is_finite() {
-                d
-            } else {
-                f64::INFINITY
-            }
-        })
+        .map(|(a, b)| mean_epipolar_distance_px(e, &a.push(1.0), &b.push(1.0), (f1, f2)))
         .collect();
     if distances.is_empty() {
         return None;

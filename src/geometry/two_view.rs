@@ -87,6 +87,29 @@ pub fn symmetric_epipolar_distance_sq(
     }
 }
 
+/// The mean of the two point-to-epipolar-line distances of a correspondence in
+/// pixels: `n1 ↔ n2` in normalised (homogeneous) camera coordinates under the
+/// essential matrix `e`, each distance scaled by the focal length of the image it is
+/// measured in (`f1`, `f2`); infinity where a line is undefined.
+pub fn mean_epipolar_distance_px(
+    e: &Matrix3<f64>,
+    n1: &Vector3<f64>,
+    n2: &Vector3<f64>,
+    (f1, f2): (f64, f64),
+) -> f64 {
+    let l2 = e * n1;
+    let l1 = e.transpose() * n2;
+    let r = n2.dot(&l2).abs();
+    let d2 = r / l2.x.hypot(l2.y) * f2;
+    let d1 = r / l1.x.hypot(l1.y) * f1;
+    let d = 0.5 * (d1 + d2);
+    if d.is_finite() {
+        d
+    } else {
+        f64::INFINITY
+    }
+}
+
 /// Which distance decides a fundamental-matrix inlier.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EpipolarDistance {

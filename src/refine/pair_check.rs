@@ -35,7 +35,7 @@ use crate::colmap::database::{
 };
 use crate::colmap::Reconstruction;
 use crate::geometry::rigid3::Rigid3;
-use crate::geometry::two_view::essential_from_pose;
+use crate::geometry::two_view::{essential_from_pose, mean_epipolar_distance_px};
 use crate::geometry::verify::row_major;
 
 /// The verdict on one pair.
@@ -127,13 +127,7 @@ pub fn pair_epipolar_distances(
     for m in matches {
         let n1 = normalised(c1, k1, id1, m[0])?;
         let n2 = normalised(c2, k2, id2, m[1])?;
-        let l2 = e * n1;
-        let l1 = e.transpose() * n2;
-        let r = n2.dot(&l2).abs();
-        let d2 = r / l2.x.hypot(l2.y) * f2;
-        let d1 = r / l1.x.hypot(l1.y) * f1;
-        let d = 0.5 * (d1 + d2);
-        distances.push(if d.is_finite() { d } else { f64::INFINITY });
+        distances.push(mean_epipolar_distance_px(&e, &n1, &n2, (f1, f2)));
     }
     Ok(Some((rel, distances)))
 }
