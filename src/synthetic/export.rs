@@ -17,7 +17,9 @@ use std::path::{Path, PathBuf};
 use super::database::SceneDatabaseSummary;
 use super::database::{write_scene_database, SceneDatabaseError, SceneDatabaseOptions};
 use super::object::{ObjectOptions, ObjectScene};
-use super::render::{write_scene_files, RenderCamera, RenderError, RenderOptions, RenderScene};
+use super::render::{
+    write_scene_files, RenderCamera, RenderError, RenderOptions, RenderScene, RenderedImages,
+};
 use super::scene::{Scene, SceneOptions, SyntheticError};
 use crate::colmap::database::{Database, DatabaseError};
 use crate::colmap::model::{write_model, ModelError, ModelFormat};
@@ -76,24 +78,11 @@ pub fn write_rendered_scene(
     output: &Path,
     options: &RenderOptions,
     overwrite: bool,
-    mut progress: impl FnMut(usize, usize, &str),
+    progress: impl FnMut(usize, usize, &str),
 ) -> Result<RenderScene, ExportError> {
     let scene = RenderScene::generate(options).map_err(ExportError::Build)?;
     let total = scene.cameras.len();
-    write_dir_atomically(
-        output,
-        overwrite,
-        &["images", "gt", "gt_surface.ply"],
-        |tmp| -> Result<(), WriteError> {
-            write_scene_files(&scene, tmp, |i, name| progress(i, total, name))?;
-            Ok(())
-        },
-    )
-    .map_err(|source| ExportError::WriteRendered {
-        path: output.to_path_buf(),
-        source,
-    })?;
-    Ok(scene)
+    write_generated(output, scene, total, overwrite, progress)
 }
 
 /// Renders the object scene of `options` into `output` (atomically), as
@@ -102,10 +91,22 @@ pub fn write_object_scene(
     output: &Path,
     options: &ObjectOptions,
     overwrite: bool,
-    mut progress: impl FnMut(usize, usize, &str),
+    progress: impl FnMut(usize, usize, &str),
 ) -> Result<ObjectScene, ExportError> {
     let scene = ObjectScene::generate(options).map_err(ExportError::Build)?;
     let total = scene.cameras.len();
+    write_generated(output, scene, total, overwrite, progress)
+}
+
+/// Writes the `total` images, ground truth and surface of `scene` into `output`
+/// (atomically), for either rendered scene.
+fn write_generated<S: RenderedImages>(
+    output: &Path,
+    scene: S,
+    total: usize,
+    overwrite: bool,
+    mut progress: impl FnMut(usize, usize, &str),
+) -> Result<S, ExportError> {
     write_dir_atomically(
         output,
         overwrite,
