@@ -262,13 +262,13 @@ impl Grid {
 }
 
 impl IndexedPair {
-    fn new(p: &PairPoints, cells: [f64; 2], reach: [f64; 2]) -> Self {
+    fn new(p: PairPoints, cells: [f64; 2], reach: [f64; 2]) -> Self {
         IndexedPair {
             grids: [
                 Grid::new(&p.points1, cells[0]),
                 Grid::new(&p.points2, cells[1]),
             ],
-            points: [p.points1.clone(), p.points2.clone()],
+            points: [p.points1, p.points2],
             reach,
         }
     }
@@ -383,7 +383,7 @@ pub fn check_view_graph(
             let reach = [0.5 * options.agreement * d1, 0.5 * options.agreement * d2];
             (
                 (p.image_id1, p.image_id2),
-                IndexedPair::new(&p, cells, reach),
+                IndexedPair::new(p, cells, reach),
             )
         })
         .collect();

@@ -862,10 +862,10 @@ fn write_pairs(
     }
     let summary = write_own(db, &tracked, options.view_graph, replace).map_err(write_error)?;
     ledger.after_write(&names, &tracked.keypoints)?;
-    let view_graph = summary.view_graph.as_ref().map(|r| {
-        let seconds = r.seconds;
-        (view_graph_mode::report(r, &names, seconds), seconds)
-    });
+    let view_graph = summary
+        .view_graph
+        .as_ref()
+        .map(|r| (view_graph_mode::report(r, &names), r.seconds));
     let check_s = view_graph.as_ref().map_or(0.0, |v| v.1);
     times.add(
         Stage::ViewGraph,

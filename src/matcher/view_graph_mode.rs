@@ -38,11 +38,8 @@ pub fn reason(v: &PairVerdict) -> String {
 
 /// Prints the check's summary and every dropped pair (by image name) to stderr and
 /// returns the JSON value of `--stats_path`'s key `view_graph`.
-pub fn report(
-    report: &ViewGraphReport,
-    names: &BTreeMap<u32, String>,
-    seconds: f64,
-) -> serde_json::Value {
+pub fn report(report: &ViewGraphReport, names: &BTreeMap<u32, String>) -> serde_json::Value {
+    let seconds = report.seconds;
     let name = |id: u32| {
         names
             .get(&id)
