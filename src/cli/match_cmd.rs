@@ -10,9 +10,10 @@ use anyhow::Context;
 use super::Outcome;
 use crate::colmap::CameraModel;
 use crate::matcher::device::Device;
-use crate::matcher::job::{run_match_job, MatchJobOptions, SubpixelMode, VerifyMode};
+use crate::matcher::job::{run_match_job, MatchJobOptions, Sharding, SubpixelMode, VerifyMode};
 use crate::matcher::options::{RotationMode, ScaleMode};
 use crate::matcher::pair_selection::PairSpec;
+use crate::matcher::shard::ShardArg;
 use crate::matcher::view_graph_mode::ViewGraphMode;
 use crate::tracks::TrackStrategy;
 
@@ -26,12 +27,69 @@ Examples:
       (images/aerial/*, images/ground/*: one camera each)
   tiepoint match --database_path db.db --image_path images/ --pairs database:sift.db
   tiepoint match --database_path db.db --image_path images/ --pairs pairs.txt --verify colmap
+  tiepoint match --database_path db.db --image_path images/ --shard 2/4 --shard_store shards/
+      (shard 2 of 4 into shards/shard-2-of-4; then tiepoint merge_shards)
 Then: colmap mapper --database_path db.db --image_path images/ --output_path sparse
 ";
 
-/// Detector-free matching (XFeat) of an image folder into a COLMAP database.
+const MERGE_EXAMPLES: &str = "\
+Examples:
+  for k in 0 1 2 3; do
+    tiepoint match --database_path db.db --image_path images/ --shard $k/4 --shard_store shards/
+  done
+  tiepoint merge_shards --database_path db.db --image_path images/ --shard_store shards/
+  (in a Slurm job array: tiepoint match ... --shard auto --shard_store shards/)
+Give merge_shards the match options the shards were given.
+Then: colmap mapper --database_path db.db --image_path images/ --output_path sparse
+";
+
+/// `tiepoint match`: the matching options and, for a sharded run, which shard.
 #[derive(Debug, clap::Args)]
 #[command(after_help = MATCH_EXAMPLES)]
+pub struct MatchCommand {
+    #[command(flatten)]
+    pub matching: MatchArgs,
+    /// Match only shard K of N (K from 0) of the pair list, into
+    /// --shard_store/shard-K-of-N, without writing the database (tiepoint
+    /// merge_shards writes it). auto: K and N of a Slurm job array --array=0-(N-1)
+    /// (SLURM_ARRAY_TASK_ID and SLURM_ARRAY_TASK_COUNT) or a Kubernetes Indexed Job
+    /// (JOB_COMPLETION_INDEX, with --shard_count).
+    #[arg(long = "shard", requires = "shard_store")]
+    pub shard: Option<String>,
+    /// The number of shards for --shard auto where the environment does not say it
+    /// (a Kubernetes Indexed Job, or one Slurm task resubmitted with --array=K).
+    #[arg(
+        long = "shard_count",
+        visible_alias = "shard-count",
+        requires = "shard"
+    )]
+    pub shard_count: Option<usize>,
+    /// The folder (shared by every shard) of the shard stores.
+    #[arg(
+        long = "shard_store",
+        visible_alias = "shard-store",
+        requires = "shard"
+    )]
+    pub shard_store: Option<PathBuf>,
+}
+
+/// `tiepoint merge_shards`: the shards' options and where their stores are.
+#[derive(Debug, clap::Args)]
+#[command(after_help = MERGE_EXAMPLES)]
+pub struct MergeShardsArgs {
+    #[command(flatten)]
+    pub matching: MatchArgs,
+    /// The folder of the shard stores (as given to every shard).
+    #[arg(long = "shard_store", visible_alias = "shard-store")]
+    pub shard_store: PathBuf,
+    /// Write nothing (exit 2) unless the shard stores hold every pair; without it the
+    /// pairs that are there are written, the missing ones named (exit 1).
+    #[arg(long = "require_complete", visible_alias = "require-complete")]
+    pub require_complete: bool,
+}
+
+/// Detector-free matching (XFeat) of an image folder into a COLMAP database.
+#[derive(Debug, clap::Args)]
 pub struct MatchArgs {
     /// COLMAP database; created when absent.
     #[arg(long = "database_path", visible_alias = "database-path")]
@@ -137,7 +195,28 @@ pub struct MatchArgs {
 }
 
 /// Runs `tiepoint match`.
-pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
+pub fn run(command: MatchCommand) -> anyhow::Result<Outcome> {
+    let sharding = match (command.shard, command.shard_store) {
+        (Some(shard), Some(store_dir)) => {
+            let arg: ShardArg = shard.parse()?;
+            let spec = arg.resolve(command.shard_count, |k| std::env::var(k).ok())?;
+            Sharding::Shard { spec, store_dir }
+        }
+        _ => Sharding::None,
+    };
+    run_job(command.matching, sharding)
+}
+
+/// Runs `tiepoint merge_shards`.
+pub fn run_merge(args: MergeShardsArgs) -> anyhow::Result<Outcome> {
+    let sharding = Sharding::Merge {
+        store_dir: args.shard_store,
+        require_complete: args.require_complete,
+    };
+    run_job(args.matching, sharding)
+}
+
+fn run_job(args: MatchArgs, sharding: Sharding) -> anyhow::Result<Outcome> {
     let tracks: TrackStrategy = args
         .tracks
         .parse()
@@ -167,6 +246,7 @@ pub fn run(args: MatchArgs) -> anyhow::Result<Outcome> {
         device: args.device,
         colmap_path: args.colmap_path,
         stats_path: args.stats_path,
+        sharding,
     };
     let report = run_match_job(&options)?;
     Ok(if report.partial() {

@@ -48,6 +48,8 @@ pub enum Format {
 const EXAMPLES: &str = "\
 Examples:
   tiepoint match --database_path db.db --image_path images/
+  tiepoint match --database_path db.db --image_path images/ --shard 0/4 --shard_store shards/
+  tiepoint merge_shards --database_path db.db --image_path images/ --shard_store shards/
   tiepoint model_convert --input_path sparse/0 --output_path sparse_txt --output_type TXT
   tiepoint model_stats --input_path sparse/0 --format json
   tiepoint eval pairs --database_path db.db --gt_path gt_dense_cameras --format json
@@ -82,7 +84,10 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Detector-free matches of an image folder into a COLMAP database.
     #[command(name = "match")]
-    Match(match_cmd::MatchArgs),
+    Match(match_cmd::MatchCommand),
+    /// Write the database from the stores of a sharded match (tiepoint match --shard).
+    #[command(name = "merge_shards")]
+    MergeShards(match_cmd::MergeShardsArgs),
     #[command(name = "model_convert")]
     ModelConvert(model_convert::ModelConvertArgs),
     #[command(name = "model_stats")]
@@ -103,6 +108,7 @@ pub fn run(cli: Cli) -> anyhow::Result<Outcome> {
         Command::Demo(args) => demo::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Match(args) => match_cmd::run(args),
+        Command::MergeShards(args) => match_cmd::run_merge(args),
         Command::ModelConvert(args) => model_convert::run(args),
         Command::ModelStats(args) => model_stats::run(args),
         Command::Refine(args) => refine::run(args),

@@ -34,6 +34,7 @@ pub mod pair_selection;
 pub mod preprocess;
 pub mod rotation;
 pub mod scoring;
+pub mod shard;
 pub mod stage_time;
 pub mod store;
 pub mod subpixel;

@@ -25,6 +25,11 @@
 //! in the one transaction; keypoints anybody else wrote stop the run (the database
 //! untouched) unless `overwrite`.
 //!
+//! Sharded (`Sharding`, `matcher::shard`): a shard matches its share of the same pair
+//! list into its own store and writes no database; the merge computes nothing, reads
+//! every pair from the shard stores and then runs what follows matching here, so
+//! its database is the one a single run writes.
+//!
 //! Progress and summaries go to stderr as the job runs (a progress bar while matching).
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -47,6 +52,7 @@ use crate::matcher::network::{NetworkError, StateDict, WeightsError};
 use crate::matcher::options::{default_scoring_size, PipelineOptions, RotationMode, ScaleMode};
 use crate::matcher::pair::{match_pair, PairMatch};
 use crate::matcher::pair_selection::{make_pairs, PairImage, PairList, PairSpec, PairsError};
+use crate::matcher::shard::{ShardError, ShardSpec};
 use crate::matcher::stage_time::{Stage, StageTimes};
 use crate::matcher::store::{MatchStore, StoreError};
 use crate::matcher::subpixel::{
@@ -80,6 +86,25 @@ pub enum SubpixelMode {
     Patch,
     /// Keep the fine head's points.
     None,
+}
+
+/// Whether the job matches and writes at once, matches one shard, or merges shards
+/// (`matcher::shard`).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum Sharding {
+    /// One process matches every pair and writes the database.
+    #[default]
+    None,
+    /// Match shard `spec` of the pair list into `store_dir/shard-K-of-N`; the
+    /// database is read (for its cameras and position priors) but never written.
+    Shard { spec: ShardSpec, store_dir: PathBuf },
+    /// Match nothing: read every pair from the shard stores under `store_dir`, then
+    /// write as one run does. With `require_complete` a missing pair stops the job
+    /// before anything is written.
+    Merge {
+        store_dir: PathBuf,
+        require_complete: bool,
+    },
 }
 
 /// Everything `tiepoint match` is asked to do.
@@ -125,6 +150,8 @@ pub struct MatchJobOptions {
     pub colmap_path: PathBuf,
     /// Where the track statistics are written as JSON.
     pub stats_path: Option<PathBuf>,
+    /// One run, one shard, or the merge of shards.
+    pub sharding: Sharding,
 }
 
 /// What the job did.
@@ -228,6 +255,20 @@ pub enum MatchJobError {
     },
     #[error("colmap matches_importer failed ({status})")]
     ColmapFailed { status: std::process::ExitStatus },
+    #[error(transparent)]
+    Shard(#[from] ShardError),
+    #[error("copying {} to register its images without writing it", path.display())]
+    CopyDatabase {
+        path: PathBuf,
+        #[source]
+        source: rusqlite::Error,
+    },
+    #[error("--require_complete: {missing} of {total} pairs are in no shard store under {} (each named above); nothing was written", store_dir.display())]
+    IncompleteShards {
+        missing: usize,
+        total: usize,
+        store_dir: PathBuf,
+    },
 }
 
 impl MatchJobOptions {
@@ -302,7 +343,12 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
     let net = XFeat::from_state_dict(&state_dict).map_err(load_error)?;
     let hash = fnv1a64(&bytes);
     drop(bytes);
-    let device = device::open(options.device, net, &state_dict)?;
+    // The merge runs no network: the CPU's needs no device to open.
+    let device_choice = match options.sharding {
+        Sharding::Merge { .. } => Device::Cpu,
+        _ => options.device,
+    };
+    let device = device::open(device_choice, net, &state_dict)?;
     drop(state_dict);
     if !options.image_path.is_dir() {
         return Err(MatchJobError::NotAFolder {
@@ -317,6 +363,32 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         });
     }
     let mut report = MatchJobReport::default();
+    let settings = pair_settings(
+        &options.pipeline_options(),
+        options.subpixel_options().as_ref(),
+    );
+    let mut shard_stores = Vec::new();
+    match &options.sharding {
+        Sharding::None => {}
+        Sharding::Shard { spec, store_dir } => {
+            let job = ShardJob {
+                spec: *spec,
+                store_dir,
+                settings: &settings,
+                hash,
+            };
+            return run_shard(options, &names, &job, device.backend(), started, report);
+        }
+        Sharding::Merge {
+            store_dir,
+            require_complete,
+        } => {
+            shard_stores = open_shard_stores(store_dir, &settings, hash)?;
+            if *require_complete {
+                check_complete(options, &names, &shard_stores, &settings, store_dir)?;
+            }
+        }
+    }
 
     let mut db = Database::open_or_create(&options.database_path)?;
     let store_root = options
@@ -353,6 +425,8 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         options: options.pipeline_options(),
         subpixel: options.subpixel_options(),
         overwrite: options.overwrite,
+        sources: (!shard_stores.is_empty()).then_some(shard_stores.as_slice()),
+        name_reused: false,
     };
     let all_pairs = matcher.match_all(&pair_list.pairs, started, &mut report)?;
     write_pairs(
@@ -574,6 +648,11 @@ struct PairMatcher<'a> {
     options: PipelineOptions,
     subpixel: Option<SubpixelOptions>,
     overwrite: bool,
+    /// The merge's shard stores: pairs are read from them and never computed.
+    sources: Option<&'a [MatchStore]>,
+    /// Name each pair read from the store on stderr (a shard's rerun shows what it
+    /// skipped).
+    name_reused: bool,
 }
 
 /// Totals of the sub-pixel stage: matches, moved, sum of the moves in pixels.
@@ -603,11 +682,37 @@ impl PairMatcher<'_> {
                 continue;
             }
             let (ri, rj) = (&self.registered[i], &self.registered[j]);
+            if let Some(sources) = self.sources {
+                let found = times.time(Stage::PairStore, || {
+                    sources.iter().find_map(|s| {
+                        let path = s.pair_path(&ri.name, &rj.name, &settings);
+                        self.read_stored(&path, ri, rj, &progress)
+                    })
+                });
+                match found {
+                    Some(stored) => {
+                        all_pairs.push(stored);
+                        report.reused += 1;
+                    }
+                    None => {
+                        let line = missing_pair_line(&ri.name, &rj.name);
+                        progress.println(&line);
+                        report.skipped.push(line);
+                    }
+                }
+                continue;
+            }
             let path = self.store.pair_path(&ri.name, &rj.name, &settings);
             let stored = times.time(Stage::PairStore, || {
                 self.stored_pair(&path, ri, rj, &progress)
             });
             if let Some(stored) = stored {
+                if self.name_reused {
+                    progress.println(&format!(
+                        "already in the shard store: {} {}",
+                        ri.name, rj.name
+                    ));
+                }
                 all_pairs.push(stored);
                 report.reused += 1;
                 continue;
@@ -639,11 +744,14 @@ impl PairMatcher<'_> {
         }
         progress.finish();
         let counts = self.extractor.counts();
+        let read_from = match self.sources {
+            Some(s) => format!("the {} shard stores", s.len()),
+            None => format!("the match store {}", self.store.root().display()),
+        };
         eprintln!(
-            "matched {} pairs, {} from the match store {}; {} network runs, {} feature maps from the store ({:.1} s)",
+            "matched {} pairs, {} from {read_from}; {} network runs, {} feature maps from the store ({:.1} s)",
             report.computed,
             report.reused,
-            self.store.root().display(),
             counts.network_runs,
             counts.cache_loads,
             started.elapsed().as_secs_f64()
@@ -667,7 +775,21 @@ impl PairMatcher<'_> {
         rj: &Registered,
         progress: &Progress,
     ) -> Option<PairMatches> {
-        if self.overwrite || !path.exists() {
+        if self.overwrite {
+            return None;
+        }
+        self.read_stored(path, ri, rj, progress)
+    }
+
+    /// The pair at `path` if it is there and fits the images' sizes.
+    fn read_stored(
+        &self,
+        path: &Path,
+        ri: &Registered,
+        rj: &Registered,
+        progress: &Progress,
+    ) -> Option<PairMatches> {
+        if !path.exists() {
             return None;
         }
         match read_pair_file(path) {
@@ -965,3 +1087,6 @@ fn verify_with_colmap(
     }
     Ok(())
 }
+
+mod sharded;
+use sharded::{check_complete, missing_pair_line, open_shard_stores, run_shard, ShardJob};
