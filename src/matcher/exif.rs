@@ -1,4 +1,12 @@
-//! The EXIF focal length prior of a JPEG, read with the `kamadak-exif` crate.
+//! The EXIF focal length prior and the GPS position of a JPEG, read with the
+//! `kamadak-exif` crate.
+//!
+//! GPS ([`read_jpeg_gps`]): GPSLatitude and GPSLongitude (three RATIONALs: degrees,
+//! minutes, seconds) with GPSLatitudeRef `S` and GPSLongitudeRef `W` negating them, and
+//! GPSAltitude (RATIONAL) with GPSAltitudeRef 1 (below sea level) negating it, as
+//! COLMAP 3.8's `Bitmap::ExifLatitude/Longitude/Altitude` read them. Decided: without
+//! GPSAltitude the altitude is 0 m (latitude and longitude still order neighbours);
+//! without either of latitude and longitude there is no position.
 //!
 //! What is read: the first APP1 segment of a JPEG that starts with `Exif\0\0` and, in
 //! its Exif IFD, FocalLengthIn35mmFilm (0xA405), FocalLength (0x920A),
@@ -101,6 +109,72 @@ pub fn read_jpeg_exif(bytes: &[u8]) -> Option<ExifFocal> {
         focal_plane_x_resolution: number(Tag::FocalPlaneXResolution),
         focal_plane_unit: number(Tag::FocalPlaneResolutionUnit).map(|v| v as u16),
         pixel_x_dimension: number(Tag::PixelXDimension),
+    })
+}
+
+/// A GPS position from EXIF: WGS84 degrees and metres above sea level.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GpsPosition {
+    pub latitude_deg: f64,
+    pub longitude_deg: f64,
+    pub altitude_m: f64,
+}
+
+/// The GPS position of the JPEG at `path` (see the module docs), or `None`.
+pub fn gps_position(path: &Path) -> Option<GpsPosition> {
+    let bytes = std::fs::read(path).ok()?;
+    read_jpeg_gps(&bytes)
+}
+
+/// The GPS position of a JPEG file's bytes, or `None` (not a JPEG, no Exif APP1
+/// segment, no readable latitude and longitude).
+pub fn read_jpeg_gps(bytes: &[u8]) -> Option<GpsPosition> {
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return None;
+    }
+    let tiff = exif::get_exif_attr_from_jpeg(&mut std::io::Cursor::new(bytes)).ok()?;
+    let parsed = match Reader::new().continue_on_error(true).read_raw(tiff) {
+        Ok(parsed) => parsed,
+        Err(e) => e.distill_partial_result(|_| {}).ok()?,
+    };
+    let field = |tag: Tag| parsed.get_field(tag, In::PRIMARY).map(|f| &f.value);
+    let first_byte = |tag: Tag| match field(tag)? {
+        Value::Ascii(v) => v.first().and_then(|s| s.first()).copied(),
+        Value::Byte(v) => v.first().copied(),
+        _ => None,
+    };
+    let angle = |tag: Tag, negative_ref: Tag, negative: u8| -> Option<f64> {
+        let Value::Rational(v) = field(tag)? else {
+            return None;
+        };
+        let mut degrees = 0.0;
+        for (r, unit) in v.iter().zip([1.0, 60.0, 3600.0]) {
+            if r.denom == 0 {
+                return None;
+            }
+            degrees += f64::from(r.num) / f64::from(r.denom) / unit;
+        }
+        let sign = if first_byte(negative_ref).map(|b| b.to_ascii_uppercase()) == Some(negative) {
+            -1.0
+        } else {
+            1.0
+        };
+        Some(sign * degrees).filter(|d| d.is_finite())
+    };
+    let latitude_deg = angle(Tag::GPSLatitude, Tag::GPSLatitudeRef, b'S')?;
+    let longitude_deg = angle(Tag::GPSLongitude, Tag::GPSLongitudeRef, b'W')?;
+    if latitude_deg.abs() > 90.0 || longitude_deg.abs() > 360.0 {
+        return None;
+    }
+    let altitude = field(Tag::GPSAltitude)
+        .and_then(first_number)
+        .filter(|a| a.is_finite())
+        .unwrap_or(0.0);
+    let below = first_byte(Tag::GPSAltitudeRef) == Some(1);
+    Some(GpsPosition {
+        latitude_deg,
+        longitude_deg,
+        altitude_m: if below { -altitude } else { altitude },
     })
 }
 

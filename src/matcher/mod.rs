@@ -31,6 +31,7 @@ pub mod network;
 pub mod options;
 pub mod pair;
 pub mod pair_selection;
+pub mod retrieval;
 pub mod preprocess;
 pub mod rotation;
 pub mod scoring;

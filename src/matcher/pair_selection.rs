@@ -4,14 +4,22 @@
 //! - `sequential:N`: each image with the next N in name order (video frames).
 //! - `spatial:N`: each image with its N nearest neighbours by position: the pose
 //!   prior position (`prior_tx/ty/tz`) of the database's `images` row, taken as
-//!   Cartesian metres. tiepoint reads no EXIF GPS itself; positions from GPS are to be
-//!   put there as Cartesian coordinates ([`gps_to_ecef`] converts WGS84). Every image
-//!   must have a position; one without is an error naming it.
+//!   Cartesian metres, when every image has one; else the EXIF GPS of the JPEGs
+//!   (`matcher::exif::read_jpeg_gps`) in metres east, north and up of the first image
+//!   with GPS ([`gps_to_enu`]), when every image has that. The two sources are never
+//!   mixed (their frames differ); an image with neither is an error naming it.
+//! - `retrieval:N`: each image with its N most similar images by a global descriptor
+//!   of its XFeat features (`matcher::retrieval`), given by the caller as a
+//!   [`Retriever`].
 //! - `database:OTHER.db`: the pairs with at least [`MIN_DATABASE_INLIERS`] inliers in
 //!   `two_view_geometries` of another COLMAP database (e.g. a SIFT run, the paper's
 //!   protocol), matched by image name. OTHER.db is opened read-only and never written.
 //! - anything else is the path of a text file, one `name1 name2` per line (COLMAP's
 //!   and hloc's format); blank lines and lines starting with `#` are skipped.
+//!
+//! - `A+B+…`: the union of the pairs of each term (e.g. `retrieval:20+spatial:10`). `+`
+//!   rather than `,`: file names hold commas more often than plus signs, and a value
+//!   that names an existing file is read as that file even when it holds a `+`.
 //!
 //! Pairs are unordered, returned as `(i, j)` indices into the image list with `i < j`,
 //! sorted and without duplicates; a pair of an image with itself is dropped. Names of a
@@ -35,8 +43,41 @@ pub enum PairSpec {
     Exhaustive,
     Sequential(usize),
     Spatial(usize),
+    Retrieval(usize),
     Database(PathBuf),
     File(PathBuf),
+    /// The union of the terms' pairs (`A+B`; never nested, at least two terms).
+    Union(Vec<PairSpec>),
+}
+
+impl PairSpec {
+    /// The terms of the spec: its own for a union, else itself.
+    pub fn terms(&self) -> &[PairSpec] {
+        match self {
+            PairSpec::Union(terms) => terms,
+            one => std::slice::from_ref(one),
+        }
+    }
+
+    /// Whether some term needs image positions (`spatial:N`).
+    pub fn needs_positions(&self) -> bool {
+        self.terms()
+            .iter()
+            .any(|t| matches!(t, PairSpec::Spatial(_)))
+    }
+
+    /// Whether some term needs the images' features (`retrieval:N`).
+    pub fn needs_retrieval(&self) -> bool {
+        self.terms()
+            .iter()
+            .any(|t| matches!(t, PairSpec::Retrieval(_)))
+    }
+}
+
+/// The pairs of `retrieval:N`: each image with its `n` most similar ones (canonical),
+/// over the images of the [`make_pairs_with`] call, in their order.
+pub trait Retriever {
+    fn retrieve(&self, n: usize) -> Result<PairList, PairsError>;
 }
 
 #[derive(Debug, Error)]
@@ -61,14 +102,39 @@ pub enum PairsError {
         #[source]
         source: Box<DatabaseError>,
     },
-    #[error("spatial pairs need a position for every image (a pose prior position in the database; tiepoint reads no EXIF GPS); {name} has none")]
+    #[error("spatial pairs need a position for every image, all from one source (pose prior positions in the database, else EXIF GPS of the JPEGs); {name} has neither a pose prior position nor EXIF GPS")]
     NoPosition { name: String },
+    #[error("spatial pairs take every position from one source: {database} has a pose prior position in the database but no EXIF GPS, {exif} EXIF GPS but no database position")]
+    MixedPositions { database: String, exif: String },
+    #[error("--pairs retrieval:N needs the images' features, which this caller does not give")]
+    NoRetriever,
 }
 
 impl FromStr for PairSpec {
     type Err = PairsError;
 
     fn from_str(value: &str) -> Result<Self, Self::Err> {
+        if value.contains('+') && !Path::new(value).is_file() {
+            let terms = value
+                .split('+')
+                .map(|t| {
+                    if t.is_empty() {
+                        return Err(PairsError::BadSpec {
+                            value: value.to_owned(),
+                            reason: "an empty term between `+` signs".to_owned(),
+                        });
+                    }
+                    parse_term(t)
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            return Ok(PairSpec::Union(terms));
+        }
+        parse_term(value)
+    }
+}
+
+/// One term of a `--pairs` value (no `+`).
+fn parse_term(value: &str) -> Result<PairSpec, PairsError> {
         let bad = |reason: &str| PairsError::BadSpec {
             value: value.to_owned(),
             reason: reason.to_owned(),
@@ -88,6 +154,9 @@ impl FromStr for PairSpec {
         if let Some(n) = value.strip_prefix("spatial:") {
             return Ok(PairSpec::Spatial(count(n)?));
         }
+        if let Some(n) = value.strip_prefix("retrieval:") {
+            return Ok(PairSpec::Retrieval(count(n)?));
+        }
         if let Some(p) = value.strip_prefix("database:") {
             if p.is_empty() {
                 return Err(bad("database: needs the path of a COLMAP database"));
@@ -96,11 +165,10 @@ impl FromStr for PairSpec {
         }
         if value.is_empty() {
             return Err(bad(
-                "expected exhaustive, sequential:N, spatial:N, database:PATH or a pairs file",
+                "expected exhaustive, sequential:N, spatial:N, retrieval:N, database:PATH, a pairs file, or terms joined by +",
             ));
         }
         Ok(PairSpec::File(PathBuf::from(value)))
-    }
 }
 
 /// An image a pair may use.
@@ -119,7 +187,8 @@ pub struct PairList {
     pub notices: Vec<String>,
 }
 
-fn canonical(pairs: impl IntoIterator<Item = (usize, usize)>) -> Vec<(usize, usize)> {
+/// Pairs as `(i, j)` with `i < j`, sorted, without duplicates or self-pairs.
+pub(crate) fn canonical(pairs: impl IntoIterator<Item = (usize, usize)>) -> Vec<(usize, usize)> {
     pairs
         .into_iter()
         .filter(|(i, j)| i != j)
@@ -181,6 +250,30 @@ pub fn gps_to_ecef(latitude_deg: f64, longitude_deg: f64, altitude_m: f64) -> [f
         (n + altitude_m) * lat.cos() * lon.sin(),
         (n * (1.0 - e2) + altitude_m) * lat.sin(),
     ]
+}
+
+/// WGS84 positions (latitude, longitude in degrees, altitude in metres) in metres
+/// east, north and up of the first one: each point's ECEF offset from the first,
+/// turned into the first point's local tangent frame (exact, no flat-earth step).
+pub fn gps_to_enu(points: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    let Some(origin) = points.first() else {
+        return Vec::new();
+    };
+    let o = gps_to_ecef(origin[0], origin[1], origin[2]);
+    let (lat, lon) = (origin[0].to_radians(), origin[1].to_radians());
+    let (sl, cl, so, co) = (lat.sin(), lat.cos(), lon.sin(), lon.cos());
+    points
+        .iter()
+        .map(|p| {
+            let e = gps_to_ecef(p[0], p[1], p[2]);
+            let d = [e[0] - o[0], e[1] - o[1], e[2] - o[2]];
+            [
+                -so * d[0] + co * d[1],
+                -sl * co * d[0] - sl * so * d[1] + cl * d[2],
+                cl * co * d[0] + cl * so * d[1] + sl * d[2],
+            ]
+        })
+        .collect()
 }
 
 fn index_by_name(images: &[PairImage]) -> HashMap<&str, usize> {
@@ -280,24 +373,53 @@ pub fn from_database(path: &Path, images: &[PairImage]) -> Result<PairList, Pair
     Ok(list)
 }
 
-/// The pairs of `spec` over `images`.
+/// The pairs of `spec` over `images` (a `retrieval:N` term is an error: it needs
+/// [`make_pairs_with`]).
 pub fn make_pairs(spec: &PairSpec, images: &[PairImage]) -> Result<PairList, PairsError> {
-    Ok(match spec {
-        PairSpec::Exhaustive => PairList {
-            pairs: exhaustive(images.len()),
-            notices: Vec::new(),
-        },
-        PairSpec::Sequential(n) => PairList {
-            pairs: sequential(images.len(), *n),
-            notices: Vec::new(),
-        },
-        PairSpec::Spatial(n) => PairList {
-            pairs: spatial(images, *n)?,
-            notices: Vec::new(),
-        },
-        PairSpec::Database(path) => from_database(path, images)?,
-        PairSpec::File(path) => from_file(path, images)?,
-    })
+    make_pairs_with(spec, images, None)
+}
+
+/// The pairs of `spec` over `images`, `retrieval:N` terms from `retriever`; a union's
+/// pairs are canonical and its notices those of its terms in order.
+pub fn make_pairs_with(
+    spec: &PairSpec,
+    images: &[PairImage],
+    retriever: Option<&dyn Retriever>,
+) -> Result<PairList, PairsError> {
+    let mut list = PairList::default();
+    for term in spec.terms() {
+        let one = match term {
+            PairSpec::Exhaustive => PairList {
+                pairs: exhaustive(images.len()),
+                notices: Vec::new(),
+            },
+            PairSpec::Sequential(n) => PairList {
+                pairs: sequential(images.len(), *n),
+                notices: Vec::new(),
+            },
+            PairSpec::Spatial(n) => PairList {
+                pairs: spatial(images, *n)?,
+                notices: Vec::new(),
+            },
+            PairSpec::Retrieval(n) => retriever.ok_or(PairsError::NoRetriever)?.retrieve(*n)?,
+            PairSpec::Database(path) => from_database(path, images)?,
+            PairSpec::File(path) => from_file(path, images)?,
+            PairSpec::Union(terms) => {
+                return Err(PairsError::BadSpec {
+                    value: format!("{terms:?}"),
+                    reason: "a union inside a union".to_owned(),
+                })
+            }
+        };
+        list.pairs.extend(one.pairs);
+        for notice in one.notices {
+            if !list.notices.contains(&notice) {
+                list.notices.push(notice);
+            }
+        }
+    }
+    list.pairs = canonical(list.pairs);
+    Ok(list)
 }
 
 #[cfg(test)]

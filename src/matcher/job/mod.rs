@@ -45,13 +45,17 @@ use crate::colmap::CameraModel;
 use crate::image::GrayImage;
 use crate::matcher::device::{self, Device, DeviceError};
 use crate::matcher::error::PipelineError;
-use crate::matcher::features::{Extractor, ImageSource};
+use crate::matcher::compute::MatchCompute;
+use crate::matcher::features::{Extractor, FeatureCache, ImageSource};
 use crate::matcher::ledger::{Ledger, LedgerError};
 use crate::matcher::network::xfeat::XFeat;
 use crate::matcher::network::{NetworkError, StateDict, WeightsError};
 use crate::matcher::options::{default_scoring_size, PipelineOptions, RotationMode, ScaleMode};
 use crate::matcher::pair::{match_pair, PairMatch};
-use crate::matcher::pair_selection::{make_pairs, PairImage, PairList, PairSpec, PairsError};
+use crate::matcher::pair_selection::{
+    gps_to_enu, make_pairs, make_pairs_with, PairImage, PairList, PairSpec, PairsError,
+};
+use crate::matcher::retrieval::FeatureRetriever;
 use crate::matcher::shard::{ShardError, ShardSpec};
 use crate::matcher::stage_time::{Stage, StageTimes};
 use crate::matcher::store::{MatchStore, StoreError};
@@ -385,7 +389,21 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         } => {
             shard_stores = open_shard_stores(store_dir, &settings, hash)?;
             if *require_complete {
-                check_complete(options, &names, &shard_stores, &settings, store_dir)?;
+                let cache = StoresCache {
+                    stores: &shard_stores,
+                    write: None,
+                };
+                let features = PairFeatures {
+                    compute: device.backend(),
+                    cache: Some(&cache),
+                };
+                check_complete(
+                    options,
+                    &names,
+                    &shard_stores,
+                    &settings,
+                    (store_dir, features),
+                )?;
             }
         }
     }
@@ -407,9 +425,19 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         }
     }
     let registered = register_images(&mut db, &names, options, &mut report)?;
-    let pair_list = make_pair_list(&db, &registered, &options.pairs, &mut report)?;
-
     let store = MatchStore::open(&store_root, hash)?;
+    // The merge reads retrieval's features from the shard stores, so that its pair
+    // list is the shards' bit for bit.
+    let merge_cache = StoresCache {
+        stores: &shard_stores,
+        write: Some(&store),
+    };
+    let features = PairFeatures {
+        compute: device.backend(),
+        cache: Some(&merge_cache),
+    };
+    let pair_list = make_pair_list(&db, &registered, options, features, &mut report)?;
+
     let sources: Vec<ImageSource> = registered
         .iter()
         .map(|r| ImageSource {
@@ -592,13 +620,24 @@ fn add_camera(
     })?)
 }
 
-/// The pairs to match among `registered` (with their position priors for `spatial`).
+/// What `retrieval:N` computes the images' features with (`matcher::retrieval`).
+#[derive(Clone, Copy)]
+struct PairFeatures<'a> {
+    compute: &'a dyn MatchCompute,
+    /// Where the features are read from and kept (the match store).
+    cache: Option<&'a dyn FeatureCache>,
+}
+
+/// The pairs to match among `registered` (with their position priors, else their
+/// EXIF GPS, for `spatial`; their features for `retrieval`).
 fn make_pair_list(
     db: &Database,
     registered: &[Registered],
-    spec: &PairSpec,
+    options: &MatchJobOptions,
+    features: PairFeatures<'_>,
     report: &mut MatchJobReport,
 ) -> Result<PairList, MatchJobError> {
+    let spec = &options.pairs;
     let mut pair_images = Vec::with_capacity(registered.len());
     for r in registered {
         let position = db
@@ -611,11 +650,70 @@ fn make_pair_list(
             position,
         });
     }
-    let pair_list = make_pairs(spec, &pair_images)?;
+    if spec.needs_positions() && pair_images.iter().any(|im| im.position.is_none()) {
+        exif_positions(&mut pair_images, &options.image_path)?;
+    }
+    let pair_list = if spec.needs_retrieval() {
+        let sources = registered
+            .iter()
+            .map(|r| ImageSource {
+                name: r.name.clone(),
+                path: options.image_path.join(&r.name),
+            })
+            .collect();
+        let extractor = Extractor::new(features.compute, sources, features.cache);
+        let scoring_size = options.pipeline_options().scoring_image_size;
+        let retriever = FeatureRetriever::new(&extractor, scoring_size);
+        make_pairs_with(spec, &pair_images, Some(&retriever))?
+    } else {
+        make_pairs(spec, &pair_images)?
+    };
     for notice in &pair_list.notices {
         report.skip(notice.clone());
     }
     Ok(pair_list)
+}
+
+/// Replaces the positions of `images` (some without a database prior) by their EXIF
+/// GPS in metres east, north and up of the first image, when every image has GPS;
+/// else fails naming an image with neither, or, when each has one of the two, an
+/// image of each kind (the frames differ, so they are not mixed).
+fn exif_positions(images: &mut [PairImage], image_path: &Path) -> Result<(), PairsError> {
+    let gps: Vec<Option<[f64; 3]>> = images
+        .iter()
+        .map(|im| {
+            crate::matcher::exif::gps_position(&image_path.join(&im.name))
+                .map(|g| [g.latitude_deg, g.longitude_deg, g.altitude_m])
+        })
+        .collect();
+    if let Some(all) = gps.iter().copied().collect::<Option<Vec<_>>>() {
+        eprintln!(
+            "spatial: positions from EXIF GPS, in metres east, north and up of {}",
+            images[0].name
+        );
+        for (im, p) in images.iter_mut().zip(gps_to_enu(&all)) {
+            im.position = Some(p);
+        }
+        return Ok(());
+    }
+    let neither = images
+        .iter()
+        .zip(&gps)
+        .find(|(im, g)| im.position.is_none() && g.is_none());
+    if let Some((im, _)) = neither {
+        return Err(PairsError::NoPosition {
+            name: im.name.clone(),
+        });
+    }
+    let db_only = images.iter().zip(&gps).find(|(_, g)| g.is_none());
+    let exif_only = images.iter().find(|im| im.position.is_none());
+    match (db_only, exif_only) {
+        (Some((a, _)), Some(b)) => Err(PairsError::MixedPositions {
+            database: a.name.clone(),
+            exif: b.name.clone(),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// The settings a stored pair depends on.
@@ -1089,4 +1187,6 @@ fn verify_with_colmap(
 }
 
 mod sharded;
-use sharded::{check_complete, missing_pair_line, open_shard_stores, run_shard, ShardJob};
+use sharded::{
+    check_complete, missing_pair_line, open_shard_stores, run_shard, ShardJob, StoresCache,
+};

@@ -9,12 +9,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use super::{
-    make_pair_list, register_images, MatchJobError, MatchJobOptions, MatchJobReport, PairMatcher,
-    Registered,
+    make_pair_list, register_images, MatchJobError, MatchJobOptions, MatchJobReport,
+    PairFeatures, PairMatcher, Registered,
 };
 use crate::colmap::database::Database;
 use crate::matcher::compute::MatchCompute;
-use crate::matcher::features::{Extractor, ImageSource};
+use crate::matcher::features::{Extractor, FeatureCache, ImageFeatures, ImageSource};
 use crate::matcher::pair_selection::PairList;
 use crate::matcher::shard::{self, Manifest, ShardSpec};
 use crate::matcher::store::MatchStore;
@@ -33,10 +33,48 @@ pub(super) fn missing_pair_line(name1: &str, name2: &str) -> String {
     format!("missing pair {name1} {name2}: no shard store holds it (rerun its shard)")
 }
 
+/// Features read from a match store, else from the shard stores (the merge's
+/// retrieval: the shards' own features give their pair list); saved into `write`
+/// when given.
+pub(super) struct StoresCache<'a> {
+    pub stores: &'a [MatchStore],
+    pub write: Option<&'a MatchStore>,
+}
+
+impl FeatureCache for StoresCache<'_> {
+    fn load(
+        &self,
+        image: &ImageSource,
+        image_size: u32,
+        upscale: u32,
+        k: u8,
+    ) -> Option<ImageFeatures> {
+        self.write
+            .into_iter()
+            .chain(self.stores)
+            .find_map(|s| s.load(image, image_size, upscale, k))
+    }
+
+    fn save(
+        &self,
+        image: &ImageSource,
+        image_size: u32,
+        upscale: u32,
+        k: u8,
+        features: &ImageFeatures,
+    ) -> Result<(), String> {
+        match self.write {
+            Some(s) => s.save(image, image_size, upscale, k, features),
+            None => Ok(()),
+        }
+    }
+}
+
 /// The images and the pair list one run would make, without writing the database.
 fn dry_registration(
     options: &MatchJobOptions,
     names: &[String],
+    features: PairFeatures<'_>,
     report: &mut MatchJobReport,
 ) -> Result<(Vec<Registered>, PairList), MatchJobError> {
     let scratch = tempfile::tempdir()?;
@@ -51,7 +89,7 @@ fn dry_registration(
     }
     let mut db = Database::open_or_create(&path)?;
     let registered = register_images(&mut db, names, options, report)?;
-    let list = make_pair_list(&db, &registered, &options.pairs, report)?;
+    let list = make_pair_list(&db, &registered, options, features, report)?;
     Ok((registered, list))
 }
 
@@ -64,7 +102,13 @@ pub(super) fn run_shard(
     started: Instant,
     mut report: MatchJobReport,
 ) -> Result<MatchJobReport, MatchJobError> {
-    let (registered, list) = dry_registration(options, names, &mut report)?;
+    let root = job.spec.root(job.store_dir);
+    let store = MatchStore::open(&root, job.hash)?;
+    let features = PairFeatures {
+        compute: backend,
+        cache: Some(&store),
+    };
+    let (registered, list) = dry_registration(options, names, features, &mut report)?;
     let shard_of = shard::assign(&list.pairs, registered.len(), job.spec.count);
     let mine: Vec<(usize, usize)> = list
         .pairs
@@ -73,8 +117,6 @@ pub(super) fn run_shard(
         .filter(|(_, &s)| s == job.spec.index)
         .map(|(&p, _)| p)
         .collect();
-    let root = job.spec.root(job.store_dir);
-    let store = MatchStore::open(&root, job.hash)?;
     Manifest {
         shard: job.spec.index,
         count: job.spec.count,
@@ -157,9 +199,10 @@ pub(super) fn check_complete(
     names: &[String],
     stores: &[MatchStore],
     settings: &str,
-    store_dir: &Path,
+    (store_dir, features): (&Path, PairFeatures<'_>),
 ) -> Result<(), MatchJobError> {
-    let (registered, list) = dry_registration(options, names, &mut MatchJobReport::default())?;
+    let (registered, list) =
+        dry_registration(options, names, features, &mut MatchJobReport::default())?;
     let mut missing = 0;
     for &(i, j) in &list.pairs {
         let (a, b) = (&registered[i].name, &registered[j].name);

@@ -1,0 +1,142 @@
+//! Recall of `--pairs retrieval:N` against the pairs that truly overlap
+//! (docs/decisions/191-retrieval-pairs.md).
+//!
+//! `counts DB SEED`: for every verified pair of DB (an exhaustive `tiepoint match` of
+//! the rendered city scene of SEED at 800x600), the matches correct by the scene's
+//! exact geometry (`eval::rendered_matches::gt_correct`) and all of them, one
+//! `image1 image2 correct inliers` line per pair.
+//!
+//! `recall IMAGES COUNTS MIN N[,N…] [STORE]`: the retrieval pairs of the images under
+//! IMAGES (features at 256 px, cached in STORE when given: the exhaustive run's match
+//! store reuses its feature maps) against the pairs of COUNTS with at least MIN correct
+//! matches; prints, per N, the pairs chosen, the overlapping pairs found and the recall.
+//!
+//! Usage: `cargo run --release --example retrieval_recall -- counts ex0.db 0 > c0.txt`,
+//! then `… -- recall scene0/images c0.txt 100 5,10,20 ex0.db.tiepoint`.
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use tiepoint::colmap::database::Database;
+use tiepoint::eval::rendered_matches::{gt_correct, pair_matches, GT_MATCH_TOLERANCE_PX};
+use tiepoint::matcher::device::{self, Device};
+use tiepoint::matcher::features::{Extractor, FeatureCache, ImageSource};
+use tiepoint::matcher::network::xfeat::XFeat;
+use tiepoint::matcher::network::StateDict;
+use tiepoint::matcher::options::DEFAULT_SCORING_IMAGE_SIZE;
+use tiepoint::matcher::pair_selection::Retriever;
+use tiepoint::matcher::retrieval::FeatureRetriever;
+use tiepoint::matcher::store::MatchStore;
+use tiepoint::synthetic::export::{SceneKind, SceneSpec};
+use tiepoint::synthetic::render::RenderScene;
+use tiepoint::util::image_files::find_images;
+
+fn counts(db_path: &str, seed: u64) -> anyhow::Result<()> {
+    let SceneSpec::City(options) = SceneSpec::scaled(SceneKind::City, 800, 600, seed) else {
+        bail!("the city scene");
+    };
+    let scene = RenderScene::generate(&options)?;
+    let db = Database::open_read_only(Path::new(db_path))?;
+    let names: std::collections::BTreeMap<u32, String> = db
+        .images()?
+        .into_iter()
+        .map(|i| (i.image_id, i.name))
+        .collect();
+    let camera = |name: &str| {
+        scene
+            .cameras
+            .iter()
+            .find(|c| name.ends_with(&c.name) || c.name.ends_with(name))
+    };
+    for ((a, b), _) in db.all_two_view_geometries()? {
+        let (na, nb) = (&names[&a], &names[&b]);
+        let (Some(ca), Some(cb)) = (camera(na), camera(nb)) else {
+            bail!("no scene camera for {na} or {nb}");
+        };
+        let matches = pair_matches(&db, na, nb)?;
+        let correct = matches
+            .iter()
+            .filter(|(pa, pb)| gt_correct(&scene, ca, cb, *pa, *pb, GT_MATCH_TOLERANCE_PX))
+            .count();
+        println!("{na} {nb} {correct} {}", matches.len());
+    }
+    Ok(())
+}
+
+fn recall(images: &str, counts: &str, min: usize, ns: &str, store: Option<&str>) -> anyhow::Result<()> {
+    let image_path = PathBuf::from(images);
+    let names = find_images(&image_path)?;
+    let index = |n: &str| names.iter().position(|m| m == n);
+    let mut overlapping = BTreeSet::new();
+    let text = std::fs::read_to_string(counts).with_context(|| counts.to_string())?;
+    for line in text.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        let (Some(i), Some(j)) = (index(w[0]), index(w[1])) else {
+            bail!("{counts}: {line}: an image not under {images}");
+        };
+        if w[2].parse::<usize>()? >= min {
+            overlapping.insert((i.min(j), i.max(j)));
+        }
+    }
+    let weights = tiepoint::matcher::weights_path::resolve_weights(None)?;
+    let state_dict = StateDict::load(&weights)?;
+    let net = XFeat::from_state_dict(&state_dict)?;
+    let bytes = std::fs::read(&weights)?;
+    let device = device::open(Device::Cpu, net, &state_dict)?;
+    let store = store
+        .map(|s| MatchStore::open(Path::new(s), tiepoint::util::hash::fnv1a64(&bytes)))
+        .transpose()?;
+    let sources = names
+        .iter()
+        .map(|n| ImageSource {
+            name: n.clone(),
+            path: image_path.join(n),
+        })
+        .collect();
+    let cache = store.as_ref().map(|s| s as &dyn FeatureCache);
+    let extractor = Extractor::new(device.backend(), sources, cache);
+    let retriever = FeatureRetriever::new(&extractor, DEFAULT_SCORING_IMAGE_SIZE);
+    let all = names.len() * (names.len() - 1) / 2;
+    println!(
+        "{} images, {all} pairs, {} with at least {min} correct matches",
+        names.len(),
+        overlapping.len()
+    );
+    println!("N | pairs | overlapping found | recall");
+    for n in ns.split(',') {
+        let n: usize = n.parse()?;
+        let list = retriever.retrieve(n)?;
+        let found = list
+            .pairs
+            .iter()
+            .filter(|p| overlapping.contains(p))
+            .count();
+        println!(
+            "{n} | {} | {found} of {} | {:.3}",
+            list.pairs.len(),
+            overlapping.len(),
+            found as f64 / overlapping.len().max(1) as f64
+        );
+    }
+    let missed = retriever.retrieve(ns.split(',').next().unwrap_or("5").parse()?)?;
+    let chosen: BTreeSet<_> = missed.pairs.into_iter().collect();
+    for p in overlapping.difference(&chosen) {
+        eprintln!("missed at the first N: {} {}", names[p.0], names[p.1]);
+    }
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    match args.get(1).map(String::as_str) {
+        Some("counts") if args.len() == 4 => counts(&args[2], args[3].parse()?),
+        Some("recall") if args.len() >= 6 => recall(
+            &args[2],
+            &args[3],
+            args[4].parse()?,
+            &args[5],
+            args.get(6).map(String::as_str),
+        ),
+        _ => bail!("usage: retrieval_recall counts DB SEED | recall IMAGES COUNTS MIN N[,N...] [STORE]"),
+    }
+}
