@@ -9,7 +9,9 @@
 //! `recall IMAGES COUNTS MIN N[,N…] [STORE]`: the retrieval pairs of the images under
 //! IMAGES (features at 256 px, cached in STORE when given: the exhaustive run's match
 //! store reuses its feature maps) against the pairs of COUNTS with at least MIN correct
-//! matches; prints, per N, the pairs chosen, the overlapping pairs found and the recall.
+//! matches; prints, per N, the pairs chosen, the overlapping pairs found and the recall
+//! (with TIEPOINT_RETRIEVAL_VARIANTS set, also for other codebook sizes and without
+//! the mean removed).
 //!
 //! Usage: `cargo run --release --example retrieval_recall -- counts ex0.db 0 > c0.txt`,
 //! then `… -- recall scene0/images c0.txt 100 5,10,20 ex0.db.tiepoint`.
@@ -24,8 +26,9 @@ use tiepoint::matcher::features::{Extractor, FeatureCache, ImageSource};
 use tiepoint::matcher::network::xfeat::XFeat;
 use tiepoint::matcher::network::StateDict;
 use tiepoint::matcher::options::DEFAULT_SCORING_IMAGE_SIZE;
-use tiepoint::matcher::pair_selection::Retriever;
-use tiepoint::matcher::retrieval::FeatureRetriever;
+use tiepoint::matcher::retrieval::{
+    describe_with, similarity_matrix, top_pairs_of, DescriptorParams, FeatureRetriever,
+};
 use tiepoint::matcher::store::MatchStore;
 use tiepoint::synthetic::export::{SceneKind, SceneSpec};
 use tiepoint::synthetic::render::RenderScene;
@@ -102,26 +105,67 @@ fn recall(images: &str, counts: &str, min: usize, ns: &str, store: Option<&str>)
         names.len(),
         overlapping.len()
     );
-    println!("N | pairs | overlapping found | recall");
-    for n in ns.split(',') {
-        let n: usize = n.parse()?;
-        let list = retriever.retrieve(n)?;
-        let found = list
-            .pairs
-            .iter()
-            .filter(|p| overlapping.contains(p))
-            .count();
-        println!(
-            "{n} | {} | {found} of {} | {:.3}",
-            list.pairs.len(),
-            overlapping.len(),
-            found as f64 / overlapping.len().max(1) as f64
-        );
+    let ns: Vec<usize> = ns.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    let (cells, _) = retriever.cells();
+    // The defaults first (what `--pairs retrieval:N` runs), then the variants measured
+    // against them when TIEPOINT_RETRIEVAL_VARIANTS is set.
+    let mut variants = vec![DescriptorParams::default()];
+    if std::env::var_os("TIEPOINT_RETRIEVAL_VARIANTS").is_some() {
+        for words in [16, 32, 64, 128] {
+            for subtract_mean in [true, false] {
+                variants.push(DescriptorParams {
+                    words,
+                    subtract_mean,
+                });
+            }
+        }
     }
-    let missed = retriever.retrieve(ns.split(',').next().unwrap_or("5").parse()?)?;
-    let chosen: BTreeSet<_> = missed.pairs.into_iter().collect();
-    for p in overlapping.difference(&chosen) {
-        eprintln!("missed at the first N: {} {}", names[p.0], names[p.1]);
+    println!("words | mean removed | turns | N | pairs | overlapping found | recall | aerial-aerial | aerial-ground | ground-ground");
+    let kind = |p: &(usize, usize)| {
+        let aerial = |i: usize| names[i].starts_with("aerial");
+        usize::from(!aerial(p.0)) + usize::from(!aerial(p.1))
+    };
+    // Turns kept: 8 (the default), or 1: the image as it is.
+    let mut runs: Vec<(DescriptorParams, usize)> = variants.iter().map(|&v| (v, 8)).collect();
+    runs.insert(1, (DescriptorParams::default(), 1));
+    for (params, turns) in runs {
+        let started = std::time::Instant::now();
+        let mut descriptors = describe_with(&cells, params);
+        for d in descriptors.iter_mut().flatten() {
+            d.turns.truncate(turns);
+        }
+        let scores = similarity_matrix(&descriptors);
+        let seconds = started.elapsed().as_secs_f64();
+        for &n in &ns {
+            let pairs = top_pairs_of(&scores, names.len(), n);
+            let found = pairs.iter().filter(|p| overlapping.contains(p)).count();
+            let by_kind: Vec<String> = (0..3)
+                .map(|k| {
+                    let of = overlapping.iter().filter(|p| kind(p) == k).count();
+                    let hit = pairs
+                        .iter()
+                        .filter(|p| kind(p) == k && overlapping.contains(p))
+                        .count();
+                    format!("{hit}/{of}")
+                })
+                .collect();
+            println!(
+                "{} | {} | {turns} | {n} | {} | {found} of {} | {:.3} | {}",
+                params.words,
+                params.subtract_mean,
+                pairs.len(),
+                overlapping.len(),
+                found as f64 / overlapping.len().max(1) as f64,
+                by_kind.join(" | ")
+            );
+            if params == DescriptorParams::default() && turns == 8 && n == ns[0] {
+                let chosen: BTreeSet<_> = pairs.into_iter().collect();
+                for p in overlapping.difference(&chosen) {
+                    eprintln!("missed at N = {n}: {} {}", names[p.0], names[p.1]);
+                }
+            }
+        }
+        eprintln!("{params:?}: descriptors and similarities {seconds:.1} s");
     }
     Ok(())
 }

@@ -26,6 +26,8 @@ Examples:
   tiepoint match --database_path db.db --image_path images/ --single_camera_per_folder
       (images/aerial/*, images/ground/*: one camera each)
   tiepoint match --database_path db.db --image_path images/ --pairs database:sift.db
+  tiepoint match --database_path db.db --image_path images/ --pairs retrieval:20+spatial:10
+      (each image's 20 most similar images and its 10 nearest by GPS, united)
   tiepoint match --database_path db.db --image_path images/ --pairs pairs.txt --verify colmap
   tiepoint match --database_path db.db --image_path images/ --shard 2/4 --shard_store shards/
       (shard 2 of 4 into shards/shard-2-of-4; then tiepoint merge_shards)
@@ -97,8 +99,17 @@ pub struct MatchArgs {
     /// Folder of images (searched recursively; names are paths relative to it).
     #[arg(long = "image_path", visible_alias = "image-path")]
     pub image_path: PathBuf,
-    /// exhaustive, sequential:N, spatial:N, database:OTHER.db, or a file of
-    /// `name1 name2` lines.
+    /// exhaustive, sequential:N, spatial:N, retrieval:N, database:OTHER.db, a file of
+    /// `name1 name2` lines, or a union of these joined by `+` (retrieval:20+spatial:10).
+    ///
+    /// spatial:N: the N nearest images by the database's pose prior positions (metres),
+    /// else, when the database has none, by the JPEGs' EXIF GPS (metres east, north and
+    /// up of the first image). retrieval:N: the N most similar images by a global
+    /// descriptor of the XFeat features at the rotation search's scoring size under
+    /// eight 45° turns (a VLAD on a codebook fitted to the images themselves), so that
+    /// turned aerial images find their ground partners; its features are the rotation
+    /// search's, kept in the match store. A value that names an existing file is that
+    /// file even when it holds a `+`.
     #[arg(long = "pairs", default_value = "exhaustive")]
     pub pairs: String,
     /// Longest side of the network input (never upscaled).

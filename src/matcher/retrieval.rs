@@ -34,26 +34,30 @@ use crate::matcher::options::ORIENTATIONS;
 use crate::matcher::pair_selection::{canonical, PairList, PairsError, Retriever};
 use crate::util::rng::Rng;
 
-/// Codebook size: 32 words of 64 values make a 2048-value VLAD (8 KiB per turn, 64 KiB
-/// per image with its eight turns), enough to separate 24-image scenes (the decision's
-/// table) while a 10 000-image set keeps its descriptors in 640 MiB.
+/// Codebook size: 16 to 128 words gave the same recall on the rendered scene within
+/// the spread the codebook's sampling causes (the decision's table); 32 words of 64
+/// values make a 2048-value VLAD (8 KiB per turn, 64 KiB per image with its eight
+/// turns), so a 10 000-image set keeps its descriptors in 640 MiB.
 pub const WORDS: usize = 32;
 
 /// XFeat's descriptor length.
 const DIM: usize = 64;
 
-/// Lloyd steps of the k-means: the assignment changes by well under 1 % after 15 on the
-/// rendered scenes.
+/// Lloyd steps of the k-means: a fixed count keeps the fit's cost and result fixed
+/// (no convergence test whose outcome could differ between builds).
 pub const KMEANS_ITERATIONS: usize = 20;
 
 /// Cells the codebook is fitted on at most (taken at a fixed stride), so the fit costs
-/// the same whatever the number of images: 32 words × 64 values need far fewer.
-pub const MAX_SAMPLES: usize = 50_000;
+/// the same whatever the number of images (about 2 s on two cores): over 600 per word.
+pub const MAX_SAMPLES: usize = 20_000;
 
 /// Seed of the k-means++ start.
 pub const SEED: u64 = 0x7E1E_0191;
 
-/// One image's global descriptors, one VLAD per turn (`k·45°`).
+/// Per image (`None`: left out), per turn, its unit cell descriptors.
+pub type ImageCells = Vec<Option<Vec<Vec<[f32; DIM]>>>>;
+
+/// One image's global descriptors, one VLAD per turn (`k·45°`, index `k`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GlobalDescriptor {
     pub turns: Vec<Vec<f32>>,
@@ -201,10 +205,34 @@ pub fn vlad(cells: &[[f32; DIM]], codebook: &[[f32; DIM]]) -> Vec<f32> {
     out
 }
 
+/// The choices of the descriptor, for measuring them (the defaults are the module's).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DescriptorParams {
+    pub words: usize,
+    pub subtract_mean: bool,
+}
+
+impl Default for DescriptorParams {
+    fn default() -> Self {
+        DescriptorParams {
+            words: WORDS,
+            subtract_mean: true,
+        }
+    }
+}
+
 /// Descriptors of a whole image set from its per-turn cells: the codebook fit, each
 /// VLAD, then the mean over every image and turn removed (step 3 of the module docs).
 /// `cells[i]` is `None` for an image left out; its descriptor is then `None` too.
 pub fn describe(cells: &[Option<Vec<Vec<[f32; DIM]>>>]) -> Vec<Option<GlobalDescriptor>> {
+    describe_with(cells, DescriptorParams::default())
+}
+
+/// [`describe`] with other choices.
+pub fn describe_with(
+    cells: &[Option<Vec<Vec<[f32; DIM]>>>],
+    params: DescriptorParams,
+) -> Vec<Option<GlobalDescriptor>> {
     let total: usize = cells
         .iter()
         .flatten()
@@ -218,7 +246,7 @@ pub fn describe(cells: &[Option<Vec<Vec<[f32; DIM]>>>]) -> Vec<Option<GlobalDesc
         .step_by(stride)
         .copied()
         .collect();
-    let codebook = fit_codebook(&samples, WORDS, KMEANS_ITERATIONS, SEED);
+    let codebook = fit_codebook(&samples, params.words, KMEANS_ITERATIONS, SEED);
     let mut descriptors: Vec<Option<GlobalDescriptor>> = cells
         .par_iter()
         .map(|turns| {
@@ -227,7 +255,7 @@ pub fn describe(cells: &[Option<Vec<Vec<[f32; DIM]>>>]) -> Vec<Option<GlobalDesc
             })
         })
         .collect();
-    let mut mean = vec![0f64; WORDS * DIM];
+    let mut mean = vec![0f64; params.words * DIM];
     let mut count = 0usize;
     for d in descriptors.iter().flatten() {
         for t in &d.turns {
@@ -237,7 +265,7 @@ pub fn describe(cells: &[Option<Vec<Vec<[f32; DIM]>>>]) -> Vec<Option<GlobalDesc
             }
         }
     }
-    if count > 1 {
+    if count > 1 && params.subtract_mean {
         for d in descriptors.iter_mut().flatten() {
             for t in &mut d.turns {
                 for (x, m) in t.iter_mut().zip(&mean) {
@@ -286,7 +314,8 @@ pub fn similarity_matrix(descriptors: &[Option<GlobalDescriptor>]) -> Vec<f32> {
     rows.concat()
 }
 
-fn top_pairs_of(scores: &[f32], len: usize, n: usize) -> Vec<(usize, usize)> {
+/// Each row's `n` best of a [`similarity_matrix`] of `len` images, as canonical pairs.
+pub fn top_pairs_of(scores: &[f32], len: usize, n: usize) -> Vec<(usize, usize)> {
     let mut out = Vec::new();
     for i in 0..len {
         let mut others: Vec<(f32, usize)> = (0..len)
@@ -320,14 +349,27 @@ impl<'a> FeatureRetriever<'a> {
     /// Each image's descriptor (`None` for one whose features failed, named in the
     /// notices).
     pub fn descriptors(&self) -> (Vec<Option<GlobalDescriptor>>, Vec<String>) {
+        let (cells, notices) = self.cells();
+        let started = Instant::now();
+        let descriptors = describe(&cells);
+        eprintln!(
+            "retrieval: codebook and descriptors {:.1} s",
+            started.elapsed().as_secs_f64()
+        );
+        (descriptors, notices)
+    }
+
+    /// Each image's cells under every turn ([`cell_descriptors`]; `None` for an image
+    /// whose features failed, named in the notices).
+    pub fn cells(&self) -> (ImageCells, Vec<String>) {
         let started = Instant::now();
         let ks: Vec<u8> = (0..ORIENTATIONS).collect();
         let mut notices = Vec::new();
         let mut cells = Vec::with_capacity(self.extractor.images().len());
         for (i, source) in self.extractor.images().iter().enumerate() {
             match self.extractor.features_many(i, self.scoring_size, 1, &ks) {
-                Ok(turns) => cells.push(Some(
-                    turns.iter().map(|f| cell_descriptors(f)).collect::<Vec<_>>(),
+                Ok(views) => cells.push(Some(
+                    views.iter().map(|f| cell_descriptors(f)).collect::<Vec<_>>(),
                 )),
                 Err(e) => {
                     notices.push(format!(
@@ -338,20 +380,17 @@ impl<'a> FeatureRetriever<'a> {
                 }
             }
         }
-        let features_s = started.elapsed().as_secs_f64();
-        let described = Instant::now();
-        let descriptors = describe(&cells);
         let counts = self.extractor.counts();
         eprintln!(
-            "retrieval: {} images at {} px under {} turns: features {features_s:.1} s ({} network runs, {} from the store), codebook and descriptors {:.1} s",
+            "retrieval: {} images at {} px under {} turns: features {:.1} s ({} network runs, {} from the store)",
             cells.len(),
             self.scoring_size,
             ORIENTATIONS,
+            started.elapsed().as_secs_f64(),
             counts.network_runs,
             counts.cache_loads,
-            described.elapsed().as_secs_f64()
         );
-        (descriptors, notices)
+        (cells, notices)
     }
 }
 
