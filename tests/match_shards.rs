@@ -16,25 +16,7 @@ use support::{output_text, path_str, tiepoint, tiepoint_ok, weights};
 
 /// A small rendered aerial-ground scene (8 images, 28 exhaustive pairs).
 fn scene(dir: &Path) -> PathBuf {
-    let out = dir.join("scene");
-    tiepoint_ok(&[
-        "synth",
-        "--output_path",
-        path_str(&out),
-        "--seed",
-        "3",
-        "--width",
-        "320",
-        "--height",
-        "240",
-        "--supersampling",
-        "1",
-        "--num_aerial",
-        "4",
-        "--num_ground",
-        "4",
-    ]);
-    out.join("images")
+    support::small_city_scene(dir, [320, 240], 4, 4)
 }
 
 /// The options every run of the test gives (the shards, the merge and the single run

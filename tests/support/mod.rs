@@ -210,3 +210,29 @@ pub fn pair_records(store: &Path) -> Vec<serde_json::Value> {
         })
         .collect()
 }
+
+/// A small rendered aerial-ground scene (`tiepoint synth`, seed 3, one ray a pixel)
+/// of `num_aerial` + `num_ground` images of `width`×`height` under `dir/scene`;
+/// returns its image folder (subfolders `aerial/` and `ground/`).
+pub fn small_city_scene(dir: &Path, size: [u32; 2], num_aerial: u32, num_ground: u32) -> PathBuf {
+    let out = dir.join("scene");
+    let text = |v: u32| v.to_string();
+    tiepoint_ok(&[
+        "synth",
+        "--output_path",
+        path_str(&out),
+        "--seed",
+        "3",
+        "--width",
+        &text(size[0]),
+        "--height",
+        &text(size[1]),
+        "--supersampling",
+        "1",
+        "--num_aerial",
+        &text(num_aerial),
+        "--num_ground",
+        &text(num_ground),
+    ]);
+    out.join("images")
+}
