@@ -41,8 +41,10 @@ say() { echo "setup: $*"; }
 # colmap: the mapper and the reference for every format test; sqlite3: the database
 # CLI the tests compare against; opencv-doc: example images for the SIFT tests;
 # python3-venv: throwaway environments (pip download, pycolmap tests); python3-pil: the
-# CMYK JPEG of the bad-images test; gcc and libc6-dev: the bundled SQLite; unzip, curl.
-packages=(colmap sqlite3 opencv-doc mesa-vulkan-drivers python3 python3-venv python3-pil unzip ca-certificates curl gcc libc6-dev)
+# CMYK JPEG of the bad-images test; gcc and libc6-dev: the bundled SQLite; unzip, curl;
+# slurm-wlm and munge: the single-node test cluster of colmap_scripts/slurm/ (sharded
+# matching as a job array).
+packages=(colmap sqlite3 opencv-doc mesa-vulkan-drivers python3 python3-venv python3-pil unzip ca-certificates curl gcc libc6-dev slurm-wlm munge)
 if [ "$torch" = 1 ]; then packages+=(python3-torch python3-numpy); fi
 missing=()
 for p in "${packages[@]}"; do
@@ -54,8 +56,23 @@ if [ "${#missing[@]}" -gt 0 ]; then
     if [ "$apt" = 1 ]; then
         say "installing ${missing[*]}"
         export DEBIAN_FRONTEND=noninteractive
+        # munge's package would start a system munged that nothing here uses (the test
+        # cluster of colmap_scripts/slurm/ runs its own): service starts are denied
+        # while apt-get runs, where no policy says otherwise.
+        policy=/usr/sbin/policy-rc.d
+        own_policy=0
+        if [ ! -e "$policy" ]; then
+            printf '#!/bin/sh\nexit 101\n' >"$policy"
+            chmod 0755 "$policy"
+            own_policy=1
+            trap 'rm -f "$policy"' EXIT
+        fi
         apt-get update
         apt-get install -y --no-install-recommends "${missing[@]}"
+        if [ "$own_policy" = 1 ]; then
+            rm -f "$policy"
+            trap - EXIT
+        fi
     else
         say "missing Debian packages (not installed, --no-apt): ${missing[*]}" >&2
     fi
