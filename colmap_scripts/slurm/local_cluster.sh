@@ -75,7 +75,7 @@ if [[ $action == env ]]; then
     exit 0
 fi
 
-for program in munged mungekey slurmctld slurmd sinfo scancel squeue; do
+for program in munged mungekey slurmctld slurmd sinfo scancel squeue flock; do
     if ! command -v "$program" >/dev/null 2>&1; then
         die "$program not found: install the Slurm and munge packages with 'bash colmap_scripts/setup.sh' (Debian: slurm-wlm, munge)"
     fi
@@ -301,6 +301,9 @@ do_status() {
     return 1
 }
 
+# One start or stop at a time on one state folder.
+exec 9>"$dir/.lock"
+flock -w "$wait_s" 9 || die "another start or stop holds $dir/.lock for more than $wait_s s"
 case "$action" in
     start) do_start ;;
     stop) do_stop ;;
