@@ -173,7 +173,7 @@ start_munged() {
     rm -f "$munge_socket" "$munge_socket.lock"
     munged --socket="$munge_socket" --key-file="$dir/munge/munge.key" \
         --pid-file="$dir/munge/munged.pid" --log-file="$dir/munge/munged.log" \
-        --seed-file="$dir/munge/munged.seed" ||
+        --seed-file="$dir/munge/munged.seed" 9>&- ||
         die "munged did not start; see $dir/munge/munged.log"
 }
 
@@ -182,8 +182,9 @@ start_daemon() {
     case "$name" in
         munged) start_munged ;;
         # -i: start even where the saved state cannot be read (a fresh test cluster).
-        slurmctld) slurmctld -f "$conf" -i || die "slurmctld did not start; $(logs_hint)" ;;
-        slurmd) slurmd -f "$conf" -N "$node" || die "slurmd did not start; $(logs_hint)" ;;
+        # 9>&-: a daemon that kept the lock's descriptor would hold the lock for good.
+        slurmctld) slurmctld -f "$conf" -i 9>&- || die "slurmctld did not start; $(logs_hint)" ;;
+        slurmd) slurmd -f "$conf" -N "$node" 9>&- || die "slurmd did not start; $(logs_hint)" ;;
     esac
 }
 
