@@ -21,7 +21,8 @@
 # Environment:
 #   TIEPOINT_SLURM_DIR      the state folder (default /tmp/tiepoint-slurm): slurm.conf,
 #                           munge/ (key, socket, log), state/, spool/, log/, run/
-#   TIEPOINT_SLURM_PORT     slurmctld's port (default 6817); slurmd uses the next one
+#   TIEPOINT_SLURM_PORT     slurmctld's port; slurmd uses the next one (default: the
+#                           first pair from 6817 on that nothing listens on)
 #   TIEPOINT_SLURM_TIMEOUT  seconds start waits for the node and stop for the daemons
 #                           (default 60)
 #   TIEPOINT_SLURM_CPUS     the node's CPU count (default nproc); more than nproc lets
@@ -60,20 +61,25 @@ esac
 
 dir=${TIEPOINT_SLURM_DIR:-/tmp/tiepoint-slurm}
 # Absolute: the daemons change their working folder.
-dir=$(mkdir -p "$dir" && cd "$dir" && pwd)
+dir=$(realpath -m "$dir")
 conf=$dir/slurm.conf
-port=${TIEPOINT_SLURM_PORT:-6817}
+port=${TIEPOINT_SLURM_PORT:-}
 wait_s=${TIEPOINT_SLURM_TIMEOUT:-60}
-[[ $port =~ ^[0-9]+$ ]] || die "TIEPOINT_SLURM_PORT must be a port number, not '$port'"
+[[ -z $port || $port =~ ^[0-9]+$ ]] || die "TIEPOINT_SLURM_PORT must be a port number, not '$port'"
 [[ $wait_s =~ ^[0-9]+$ ]] || die "TIEPOINT_SLURM_TIMEOUT must be whole seconds, not '$wait_s'"
 node=$(hostname -s)
 munge_socket=$dir/munge/munge.socket.2
+# munged and slurmd make Unix sockets in the folder, whose paths may not exceed 107 bytes.
+if ((${#dir} > 70)); then
+    die "the state folder $dir is longer than 70 characters (Unix socket paths in it would be too long); set TIEPOINT_SLURM_DIR to a shorter one"
+fi
 export SLURM_CONF=$conf
 
 if [[ $action == env ]]; then
     printf 'export SLURM_CONF=%q\n' "$conf"
     exit 0
 fi
+mkdir -p "$dir"
 
 for program in munged mungekey slurmctld slurmd sinfo scancel squeue flock; do
     if ! command -v "$program" >/dev/null 2>&1; then
@@ -108,8 +114,30 @@ logs_hint() {
     echo "logs: $dir/munge/munged.log $dir/log/slurmctld.log $dir/log/slurmd.log"
 }
 
+# Whether something listens on 127.0.0.1:PORT.
+port_in_use() {
+    (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null
+}
+
+# TIEPOINT_SLURM_PORT, else the first pair from 6817 on with neither port in use, so
+# that two test clusters (two state folders) can run side by side.
+choose_port() {
+    if [[ -n $port ]]; then
+        return 0
+    fi
+    local p
+    for ((p = 6817; p < 6917; p += 2)); do
+        if ! port_in_use "$p" && ! port_in_use $((p + 1)); then
+            port=$p
+            return 0
+        fi
+    done
+    die "no free port pair in 6817..6916 for slurmctld and slurmd; set TIEPOINT_SLURM_PORT"
+}
+
 write_conf() {
     local cpus mem_kb real_memory
+    choose_port
     cpus=${TIEPOINT_SLURM_CPUS:-$(nproc)}
     [[ $cpus =~ ^[1-9][0-9]*$ ]] || die "TIEPOINT_SLURM_CPUS must be a CPU count, not '$cpus'"
     mem_kb=$(awk '/^MemTotal:/ { print $2; exit }' /proc/meminfo)
