@@ -25,7 +25,6 @@ use tiepoint::demo::workflow::{
     create_method_dir, run_refine, run_tiepoint, Tools, Workspace, PIPELINE_MAPPER_OPTIONS,
 };
 use tiepoint::synthetic::export::write_rendered_scene;
-use tiepoint::synthetic::render::RenderOptions;
 
 #[test]
 fn demo_refuses_a_non_empty_workspace() {
@@ -136,19 +135,7 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
     };
     let dir = tempfile::tempdir().expect("temp dir");
     let ws = Workspace::new(&dir.path().join("ws"));
-    let options = RenderOptions {
-        seed: 0,
-        width: 480,
-        height: 360,
-        supersampling: 2,
-        num_aerial: 12,
-        num_ground: 2,
-        aerial_focal: 480.0,
-        aerial_tilt_deg: 20.0,
-        aerial_max_roll_deg: 10.0,
-        min_supported_share: 0.0,
-        ..RenderOptions::default()
-    };
+    let options = support::mappable_scene_options();
     let scene = write_rendered_scene(&ws.scene, &options, false, |_, _, _| {}).expect("scene");
     let truth = Truth::read(&ws).expect("truth");
     create_method_dir(&ws.tiepoint).expect("mkdir");

@@ -236,3 +236,22 @@ pub fn small_city_scene(dir: &Path, size: [u32; 2], num_aerial: u32, num_ground:
     ]);
     out.join("images")
 }
+
+/// The render options of a small aerial-ground scene `colmap mapper` reconstructs
+/// from tiepoint's matches in about a minute on 2 cores: 12 aerial views with a
+/// wider lens and 2 street-level ones at 480x360.
+pub fn mappable_scene_options() -> tiepoint::synthetic::render::RenderOptions {
+    tiepoint::synthetic::render::RenderOptions {
+        seed: 0,
+        width: 480,
+        height: 360,
+        supersampling: 2,
+        num_aerial: 12,
+        num_ground: 2,
+        aerial_focal: 480.0,
+        aerial_tilt_deg: 20.0,
+        aerial_max_roll_deg: 10.0,
+        min_supported_share: 0.0,
+        ..tiepoint::synthetic::render::RenderOptions::default()
+    }
+}
