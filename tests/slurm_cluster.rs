@@ -217,6 +217,12 @@ fn sharded_slurm_runs_equal_the_single_run() {
     );
     assert!(out.status.success(), "submit.sh:\n{}", output_text(&out));
     assert_same_tables(&single, &dump_tables(&db), "Slurm shards vs single run");
+    for (table, rows) in &single {
+        println!(
+            "{table}: {} rows, equal in the Slurm run's database",
+            rows.len()
+        );
+    }
 
     // The single run's database through the same mapping, with the map job's one
     // thread (mapper and refine).
@@ -241,6 +247,10 @@ fn sharded_slurm_runs_equal_the_single_run() {
         assert!(
             x == y,
             "{name} differs between the single run and the Slurm run"
+        );
+        println!(
+            "{name}: {} bytes, equal in the Slurm run's map job",
+            x.len()
         );
     }
 
@@ -334,6 +344,7 @@ fn sharded_slurm_runs_equal_the_single_run() {
         .count();
     assert_eq!(skipped, kept, "the rerun's log:\n{log}");
     assert_eq!(pair_files(&shard2), planned);
+    println!("task 2 cancelled after {kept} of its {planned} pairs; its rerun skipped {skipped}");
     assert_same_tables(
         &single,
         &dump_tables(&db2),
