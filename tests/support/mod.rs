@@ -210,3 +210,48 @@ pub fn pair_records(store: &Path) -> Vec<serde_json::Value> {
         })
         .collect()
 }
+
+/// A small rendered aerial-ground scene (`tiepoint synth`, seed 3, one ray a pixel)
+/// of `num_aerial` + `num_ground` images of `width`×`height` under `dir/scene`;
+/// returns its image folder (subfolders `aerial/` and `ground/`).
+pub fn small_city_scene(dir: &Path, size: [u32; 2], num_aerial: u32, num_ground: u32) -> PathBuf {
+    let out = dir.join("scene");
+    let text = |v: u32| v.to_string();
+    tiepoint_ok(&[
+        "synth",
+        "--output_path",
+        path_str(&out),
+        "--seed",
+        "3",
+        "--width",
+        &text(size[0]),
+        "--height",
+        &text(size[1]),
+        "--supersampling",
+        "1",
+        "--num_aerial",
+        &text(num_aerial),
+        "--num_ground",
+        &text(num_ground),
+    ]);
+    out.join("images")
+}
+
+/// The render options of a small aerial-ground scene `colmap mapper` reconstructs
+/// from tiepoint's matches in about a minute on 2 cores: 12 aerial views with a
+/// wider lens and 2 street-level ones at 480x360.
+pub fn mappable_scene_options() -> tiepoint::synthetic::render::RenderOptions {
+    tiepoint::synthetic::render::RenderOptions {
+        seed: 0,
+        width: 480,
+        height: 360,
+        supersampling: 2,
+        num_aerial: 12,
+        num_ground: 2,
+        aerial_focal: 480.0,
+        aerial_tilt_deg: 20.0,
+        aerial_max_roll_deg: 10.0,
+        min_supported_share: 0.0,
+        ..tiepoint::synthetic::render::RenderOptions::default()
+    }
+}
