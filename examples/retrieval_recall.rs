@@ -66,7 +66,13 @@ fn counts(db_path: &str, seed: u64) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn recall(images: &str, counts: &str, min: usize, ns: &str, store: Option<&str>) -> anyhow::Result<()> {
+fn recall(
+    images: &str,
+    counts: &str,
+    min: usize,
+    ns: &str,
+    store: Option<&str>,
+) -> anyhow::Result<()> {
     let image_path = PathBuf::from(images);
     let names = find_images(&image_path)?;
     let index = |n: &str| names.iter().position(|m| m == n);
@@ -181,6 +187,8 @@ fn main() -> anyhow::Result<()> {
             &args[5],
             args.get(6).map(String::as_str),
         ),
-        _ => bail!("usage: retrieval_recall counts DB SEED | recall IMAGES COUNTS MIN N[,N...] [STORE]"),
+        _ => bail!(
+            "usage: retrieval_recall counts DB SEED | recall IMAGES COUNTS MIN N[,N...] [STORE]"
+        ),
     }
 }

@@ -93,7 +93,12 @@ fn a_turned_copy_is_retrieved_and_descriptors_are_deterministic() {
             .filter(|&j| j != query)
             .max_by(|&x, &y| scores[query * n + x].total_cmp(&scores[query * n + y]))
             .unwrap();
-        assert_eq!(best, partner, "row {query}: {:?}", &scores[query * n..(query + 1) * n]);
+        assert_eq!(
+            best,
+            partner,
+            "row {query}: {:?}",
+            &scores[query * n..(query + 1) * n]
+        );
     }
     let list = retriever.retrieve(1).unwrap();
     assert!(list.pairs.contains(&(original, turned)), "{:?}", list.pairs);
@@ -123,7 +128,9 @@ fn union_syntax() {
     );
     assert!(spec.needs_positions() && spec.needs_retrieval());
     assert_eq!(
-        "sequential:2+pairs.txt+database:a.db".parse::<PairSpec>().unwrap(),
+        "sequential:2+pairs.txt+database:a.db"
+            .parse::<PairSpec>()
+            .unwrap(),
         PairSpec::Union(vec![
             PairSpec::Sequential(2),
             PairSpec::File("pairs.txt".into()),
@@ -134,7 +141,13 @@ fn union_syntax() {
         "retrieval:5".parse::<PairSpec>().unwrap(),
         PairSpec::Retrieval(5)
     );
-    for bad in ["retrieval:0", "retrieval:", "sequential:3+", "+spatial:2", "a++b"] {
+    for bad in [
+        "retrieval:0",
+        "retrieval:",
+        "sequential:3+",
+        "+spatial:2",
+        "a++b",
+    ] {
         assert!(bad.parse::<PairSpec>().is_err(), "{bad}");
     }
     // A pairs file whose name holds a `+` is that file.
@@ -284,8 +297,22 @@ fn run_match(db: &Path, images: &Path, pairs: &str) -> std::process::Output {
         .arg(db)
         .arg("--image_path")
         .arg(images)
-        .args(["--pairs", pairs, "--max_image_size", "96", "--device", "cpu"])
-        .args(["--tracks", "none", "--view_graph", "none", "--subpixel", "none"])
+        .args([
+            "--pairs",
+            pairs,
+            "--max_image_size",
+            "96",
+            "--device",
+            "cpu",
+        ])
+        .args([
+            "--tracks",
+            "none",
+            "--view_graph",
+            "none",
+            "--subpixel",
+            "none",
+        ])
         .args(["--rotation", "none", "--scale", "none"])
         .output()
         .unwrap()

@@ -102,13 +102,14 @@ pub struct MatchArgs {
     /// exhaustive, sequential:N, spatial:N, retrieval:N, database:OTHER.db, a file of
     /// `name1 name2` lines, or a union of these joined by `+` (retrieval:20+spatial:10).
     ///
-    /// spatial:N: the N nearest images by the database's pose prior positions (metres),
-    /// else, when the database has none, by the JPEGs' EXIF GPS (metres east, north and
-    /// up of the first image). retrieval:N: the N most similar images by a global
+    /// spatial:N: the N nearest images by the database's pose prior positions (metres)
+    /// when every image has one, else by the JPEGs' EXIF GPS (metres east, north and up
+    /// of the first image). retrieval:N: the N most similar images by a global
     /// descriptor of the XFeat features at the rotation search's scoring size under
     /// eight 45° turns (a VLAD on a codebook fitted to the images themselves), so that
-    /// turned aerial images find their ground partners; its features are the rotation
-    /// search's, kept in the match store. A value that names an existing file is that
+    /// an image turned in the plane scores as its upright copy; its features are the
+    /// rotation search's, kept in the match store. It finds few aerial-ground pairs
+    /// (docs/decisions/191-retrieval-pairs.md): add spatial:N where there is GPS. A value that names an existing file is that
     /// file even when it holds a `+`.
     #[arg(long = "pairs", default_value = "exhaustive")]
     pub pairs: String,

@@ -135,40 +135,40 @@ impl FromStr for PairSpec {
 
 /// One term of a `--pairs` value (no `+`).
 fn parse_term(value: &str) -> Result<PairSpec, PairsError> {
-        let bad = |reason: &str| PairsError::BadSpec {
-            value: value.to_owned(),
-            reason: reason.to_owned(),
-        };
-        let count = |n: &str| -> Result<usize, PairsError> {
-            match n.parse::<usize>() {
-                Ok(n) if n > 0 => Ok(n),
-                _ => Err(bad("N must be a positive whole number")),
-            }
-        };
-        if value == "exhaustive" {
-            return Ok(PairSpec::Exhaustive);
+    let bad = |reason: &str| PairsError::BadSpec {
+        value: value.to_owned(),
+        reason: reason.to_owned(),
+    };
+    let count = |n: &str| -> Result<usize, PairsError> {
+        match n.parse::<usize>() {
+            Ok(n) if n > 0 => Ok(n),
+            _ => Err(bad("N must be a positive whole number")),
         }
-        if let Some(n) = value.strip_prefix("sequential:") {
-            return Ok(PairSpec::Sequential(count(n)?));
+    };
+    if value == "exhaustive" {
+        return Ok(PairSpec::Exhaustive);
+    }
+    if let Some(n) = value.strip_prefix("sequential:") {
+        return Ok(PairSpec::Sequential(count(n)?));
+    }
+    if let Some(n) = value.strip_prefix("spatial:") {
+        return Ok(PairSpec::Spatial(count(n)?));
+    }
+    if let Some(n) = value.strip_prefix("retrieval:") {
+        return Ok(PairSpec::Retrieval(count(n)?));
+    }
+    if let Some(p) = value.strip_prefix("database:") {
+        if p.is_empty() {
+            return Err(bad("database: needs the path of a COLMAP database"));
         }
-        if let Some(n) = value.strip_prefix("spatial:") {
-            return Ok(PairSpec::Spatial(count(n)?));
-        }
-        if let Some(n) = value.strip_prefix("retrieval:") {
-            return Ok(PairSpec::Retrieval(count(n)?));
-        }
-        if let Some(p) = value.strip_prefix("database:") {
-            if p.is_empty() {
-                return Err(bad("database: needs the path of a COLMAP database"));
-            }
-            return Ok(PairSpec::Database(PathBuf::from(p)));
-        }
-        if value.is_empty() {
-            return Err(bad(
+        return Ok(PairSpec::Database(PathBuf::from(p)));
+    }
+    if value.is_empty() {
+        return Err(bad(
                 "expected exhaustive, sequential:N, spatial:N, retrieval:N, database:PATH, a pairs file, or terms joined by +",
             ));
-        }
-        Ok(PairSpec::File(PathBuf::from(value)))
+    }
+    Ok(PairSpec::File(PathBuf::from(value)))
 }
 
 /// An image a pair may use.

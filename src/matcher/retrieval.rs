@@ -48,7 +48,8 @@ const DIM: usize = 64;
 pub const KMEANS_ITERATIONS: usize = 20;
 
 /// Cells the codebook is fitted on at most (taken at a fixed stride), so the fit costs
-/// the same whatever the number of images (about 2 s on two cores): over 600 per word.
+/// the same whatever the number of images (0.4 s with the descriptors of 24 images
+/// on two idle cores): over 600 per word.
 pub const MAX_SAMPLES: usize = 20_000;
 
 /// Seed of the k-means++ start.
@@ -369,7 +370,10 @@ impl<'a> FeatureRetriever<'a> {
         for (i, source) in self.extractor.images().iter().enumerate() {
             match self.extractor.features_many(i, self.scoring_size, 1, &ks) {
                 Ok(views) => cells.push(Some(
-                    views.iter().map(|f| cell_descriptors(f)).collect::<Vec<_>>(),
+                    views
+                        .iter()
+                        .map(|f| cell_descriptors(f))
+                        .collect::<Vec<_>>(),
                 )),
                 Err(e) => {
                     notices.push(format!(

@@ -9,8 +9,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use super::{
-    make_pair_list, register_images, MatchJobError, MatchJobOptions, MatchJobReport,
-    PairFeatures, PairMatcher, Registered,
+    make_pair_list, register_images, MatchJobError, MatchJobOptions, MatchJobReport, PairFeatures,
+    PairMatcher, Registered,
 };
 use crate::colmap::database::Database;
 use crate::matcher::compute::MatchCompute;
