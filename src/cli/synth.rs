@@ -26,6 +26,10 @@ pub enum ConfigArg {
 pub enum SceneArg {
     /// The aerial-ground city (the demo's scene).
     City,
+    /// The large city: 3 x 3 buildings on a grid of streets, 80 aerial and 120
+    /// street-level views, the demo's lenses and capture rules.
+    #[value(name = "city_large", alias = "city-large")]
+    CityLarge,
     /// A nearly symmetric temple on a dark floor, views on a ring.
     Object,
 }
@@ -45,6 +49,16 @@ smaller or larger images with the same fields of view (focal lengths scale with 
 width). Then for example:
   tiepoint match --database_path db.db --image_path OUTPUT/images
   tiepoint eval model --input_path sparse/0 --gt_path OUTPUT/gt
+--scene city_large: the same lenses, materials and capture rules on a larger city:
+9 buildings (3 x 3 blocks 26 m apart, each with its own facade style) on a grid of
+9 m streets closed by a square ring road; 120 street-level views (ground/g000..g119)
+walking the 12 facade rows from the far kerb of each street, about 8 m apart,
+looking across at the facades; 80 aerial views (aerial/a00..a79) on four rings of
+20, one around each inner street crossing, at the default's altitude, tilt and roll,
+so each covers the ground area a default view does. The capture check holds for
+every view; facade GSD aerial / ground in the paper's 1.45-2.1 (decision 182).
+--num_aerial/--num_ground change the counts (defaults 10/14 for city, 80/120 for
+city_large).
 --scene object: 16 views (--num_views) on a ring around a round temple with 12
 identical bays (columns, a 12-sided cella, a dome) on a dark plain floor, weak
 non-repeating stone texture and a few marks; 50 deg field of view; one camera, images
@@ -76,19 +90,12 @@ pub struct SynthArgs {
     pub width: u32,
     #[arg(long, default_value_t = 600)]
     pub height: u32,
-    /// Aerial and street-level images of the city.
-    #[arg(
-        long = "num_aerial",
-        visible_alias = "num-aerial",
-        default_value_t = 10
-    )]
-    pub num_aerial: usize,
-    #[arg(
-        long = "num_ground",
-        visible_alias = "num-ground",
-        default_value_t = 14
-    )]
-    pub num_ground: usize,
+    /// Aerial and street-level images of the city (default: the scene's own, 10
+    /// and 14 for city, 80 and 120 for city_large).
+    #[arg(long = "num_aerial", visible_alias = "num-aerial")]
+    pub num_aerial: Option<usize>,
+    #[arg(long = "num_ground", visible_alias = "num-ground")]
+    pub num_ground: Option<usize>,
     /// Views on the ring of the object scene.
     #[arg(long = "num_views", visible_alias = "num-views", default_value_t = 16)]
     pub num_views: usize,
@@ -155,14 +162,15 @@ pub fn run(args: SynthArgs) -> anyhow::Result<Outcome> {
 fn scene_spec(args: &SynthArgs) -> SceneSpec {
     let kind = match args.scene {
         SceneArg::City => SceneKind::City,
+        SceneArg::CityLarge => SceneKind::CityLarge,
         SceneArg::Object => SceneKind::Object,
     };
     let mut spec = SceneSpec::scaled(kind, args.width, args.height, args.seed);
     match &mut spec {
         SceneSpec::City(o) => {
             o.supersampling = args.supersampling;
-            o.num_aerial = args.num_aerial;
-            o.num_ground = args.num_ground;
+            o.num_aerial = args.num_aerial.unwrap_or(o.num_aerial);
+            o.num_ground = args.num_ground.unwrap_or(o.num_ground);
         }
         SceneSpec::Object(o) => {
             o.supersampling = args.supersampling;
@@ -197,6 +205,7 @@ fn run_render(args: &SynthArgs) -> anyhow::Result<Outcome> {
         "rendered {} scene (seed {}): {what}, in {:.1} s",
         match scene.kind() {
             SceneKind::City => "city",
+            SceneKind::CityLarge => "large city",
             SceneKind::Object => "object",
         },
         args.seed,

@@ -18,7 +18,8 @@ use super::database::SceneDatabaseSummary;
 use super::database::{write_scene_database, SceneDatabaseError, SceneDatabaseOptions};
 use super::object::{ObjectOptions, ObjectScene};
 use super::render::{
-    write_scene_files, RenderCamera, RenderError, RenderOptions, RenderScene, RenderedImages,
+    write_scene_files, CityLayout, RenderCamera, RenderError, RenderOptions, RenderScene,
+    RenderedImages,
 };
 use super::scene::{Scene, SceneOptions, SyntheticError};
 use crate::colmap::database::{Database, DatabaseError};
@@ -128,6 +129,9 @@ fn write_generated<S: RenderedImages>(
 pub enum SceneKind {
     /// The aerial-ground city ([`super::render`]), the demo's scene.
     City,
+    /// The large city: 3 x 3 buildings on a grid of streets, 80 aerial and 120
+    /// street-level views ([`RenderOptions::large`], [`super::city_grid`]).
+    CityLarge,
     /// The nearly symmetric temple on a ring of views ([`super::object`]).
     Object,
 }
@@ -148,6 +152,10 @@ impl SceneSpec {
                 seed,
                 ..RenderOptions::scaled(width, height)
             }),
+            SceneKind::CityLarge => SceneSpec::City(RenderOptions {
+                seed,
+                ..RenderOptions::large(width, height)
+            }),
             SceneKind::Object => SceneSpec::Object(ObjectOptions {
                 seed,
                 ..ObjectOptions::scaled(width, height)
@@ -157,9 +165,17 @@ impl SceneSpec {
 
     pub fn kind(&self) -> SceneKind {
         match self {
-            SceneSpec::City(_) => SceneKind::City,
+            SceneSpec::City(o) => city_kind(o),
             SceneSpec::Object(_) => SceneKind::Object,
         }
+    }
+}
+
+/// The kind of a city by its layout.
+fn city_kind(options: &RenderOptions) -> SceneKind {
+    match options.layout {
+        CityLayout::Cross => SceneKind::City,
+        CityLayout::Grid { .. } => SceneKind::CityLarge,
     }
 }
 
@@ -173,7 +189,7 @@ pub enum RenderedScene {
 impl RenderedScene {
     pub fn kind(&self) -> SceneKind {
         match self {
-            RenderedScene::City(_) => SceneKind::City,
+            RenderedScene::City(s) => city_kind(&s.options),
             RenderedScene::Object(_) => SceneKind::Object,
         }
     }

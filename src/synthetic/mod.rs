@@ -32,6 +32,7 @@
 //! [`database::write_scene_database`] writes a scene into a COLMAP database the way
 //! a matcher would (cameras, images, keypoints, matches and the exact two-view
 //! geometries), so that `colmap mapper` can be run on it.
+pub mod city_grid;
 pub mod database;
 pub mod export;
 pub mod object;

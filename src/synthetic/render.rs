@@ -45,6 +45,7 @@
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
+use super::city_grid;
 use super::render_texture::{
     facade_color, ground_color, roof_color, sky_color, FacadeStyle, GroundKind, Rgb,
 };
@@ -117,6 +118,20 @@ pub struct RenderOptions {
     /// the facade it sees is seen well by two more views is drawn again
     /// ([`RenderScene::supported_share`], module docs); 0 turns the check off.
     pub min_supported_share: f64,
+    /// Where the buildings stand and the views are taken.
+    pub layout: CityLayout,
+}
+
+/// The layout of the city.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CityLayout {
+    /// The demo's scene: four buildings around a street cross, a walk along the ring
+    /// road, aerial views on one ring.
+    Cross,
+    /// `blocks x blocks` buildings on a grid of streets, walks along every facade
+    /// row, a ring of aerial views around every inner crossing
+    /// ([`super::city_grid`], decision 182).
+    Grid { blocks: usize },
 }
 
 /// Horizontal field of view of the ground camera (degrees): the 16 mm lens on APS-C
@@ -168,6 +183,21 @@ impl RenderOptions {
             surface_spacing: 0.25,
             ground_extent: 60.0,
             min_supported_share: 0.10,
+            layout: CityLayout::Cross,
+        }
+    }
+
+    /// The large city (`--scene city_large`, decision 182) at `width x height`: 3 x 3
+    /// buildings on a grid of streets, 80 aerial and 120 street-level views, with the
+    /// lenses, capture and check of [`RenderOptions::scaled`]; the ground truth
+    /// surface covers the ground out to 70 m (the outer streets lie 39 m out).
+    pub fn large(width: u32, height: u32) -> Self {
+        RenderOptions {
+            num_aerial: 80,
+            num_ground: 120,
+            ground_extent: 70.0,
+            layout: CityLayout::Grid { blocks: 3 },
+            ..RenderOptions::scaled(width, height)
         }
     }
 }
@@ -221,6 +251,12 @@ impl RenderOptions {
         }
         if !(0.0..=1.0).contains(&self.min_supported_share) {
             return bad("min_supported_share", "must be in [0, 1]");
+        }
+        if let CityLayout::Grid { blocks } = self.layout {
+            // One inner crossing at least for the aerial rings; 6 keeps it a city block.
+            if !(2..=6).contains(&blocks) {
+                return bad("layout", "a grid needs 2 to 6 blocks a side");
+            }
         }
         Ok(())
     }
@@ -338,6 +374,13 @@ impl RenderCamera {
         ])
     }
 
+    /// Whether a world point projects inside the image (in front of the camera).
+    pub fn in_frame(&self, point_in_world: &Vector3<f64>) -> bool {
+        self.project(point_in_world).is_some_and(|[x, y]| {
+            x >= 0.0 && y >= 0.0 && x < f64::from(self.width) && y < f64::from(self.height)
+        })
+    }
+
     /// Unit ray direction in the world through COLMAP pixel coordinates `(x, y)`.
     pub fn ray_in_world(&self, x: f64, y: f64) -> Vector3<f64> {
         let d_cam = Vector3::new(
@@ -436,6 +479,90 @@ fn ground_view(options: &RenderOptions, j: usize, rng: &mut Rng) -> RenderCamera
     }
 }
 
+/// Street-level view `j` of the layout's walk.
+fn street_view(
+    options: &RenderOptions,
+    street_half_width: f64,
+    j: usize,
+    rng: &mut Rng,
+) -> RenderCamera {
+    match options.layout {
+        CityLayout::Cross => ground_view(options, j, rng),
+        CityLayout::Grid { blocks } => {
+            city_grid::ground_view(options, blocks, street_half_width, j, rng)
+        }
+    }
+}
+
+/// The facade style of one building, drawn from `rng`; `seed` keys its own hashes,
+/// so every building's facades are its own.
+fn facade_style(rng: &mut Rng, palettes: &[Rgb], seed: u64) -> FacadeStyle {
+    let brick = rng.uniform() < 0.5;
+    let wall = if brick {
+        let r = rng.range(0.45, 0.6);
+        [r, r * rng.range(0.45, 0.6), r * rng.range(0.3, 0.4)]
+    } else {
+        palettes[rng.below(palettes.len() as u64) as usize]
+    };
+    FacadeStyle {
+        brick,
+        wall,
+        frame: if rng.uniform() < 0.5 {
+            [0.85, 0.85, 0.82]
+        } else {
+            [0.2, 0.2, 0.22]
+        },
+        floor_height: rng.range(3.0, 3.6),
+        bay_width: rng.range(2.6, 3.6),
+        window_size: [rng.range(1.0, 1.6), rng.range(1.3, 1.8)],
+        sill: rng.range(0.8, 1.0),
+        blank_probability: rng.range(0.05, 0.2),
+        roof: {
+            let g = rng.range(0.35, 0.55);
+            [g, g * rng.range(0.9, 1.0), g * rng.range(0.85, 1.0)]
+        },
+        seed,
+    }
+}
+
+/// Aerial view `i` looking at a target near `around` from `azimuth` (the camera's
+/// direction seen from the target): tilt, target, altitude and roll are drawn here.
+fn aerial_view(
+    options: &RenderOptions,
+    i: usize,
+    around: [f64; 2],
+    azimuth: f64,
+    rng: &mut Rng,
+) -> RenderCamera {
+    let tilt = (options.aerial_tilt_deg + rng.range(-3.0, 3.0)).to_radians();
+    let target = Vector3::new(
+        around[0] + rng.range(-4.0, 4.0),
+        around[1] + rng.range(-4.0, 4.0),
+        6.0,
+    );
+    // Direction from the camera to the target, `tilt` away from nadir.
+    let forward = Vector3::new(
+        -azimuth.cos() * tilt.sin(),
+        -azimuth.sin() * tilt.sin(),
+        -tilt.cos(),
+    );
+    let altitude = options.aerial_altitude + rng.range(-5.0, 5.0);
+    let dist = (altitude - target.z) / tilt.cos();
+    let center = target - forward * dist;
+    let roll = rng
+        .range(-options.aerial_max_roll_deg, options.aerial_max_roll_deg)
+        .to_radians();
+    let rotation = look_rotation(&forward, roll);
+    RenderCamera {
+        name: format!("aerial/a{i:02}.png"),
+        aerial: true,
+        focal: options.aerial_focal,
+        width: options.width,
+        height: options.height,
+        cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
+    }
+}
+
 impl RenderScene {
     /// Draws the scene for `options` (deterministic in `options.seed`).
     pub fn generate(options: &RenderOptions) -> Result<RenderScene, RenderError> {
@@ -451,48 +578,55 @@ impl RenderScene {
             [0.72, 0.70, 0.64],
             [0.58, 0.60, 0.52],
         ];
-        for (q, (sx, sy)) in [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)]
-            .iter()
-            .enumerate()
-        {
-            let half_size = [rng.range(4.0, 6.0), rng.range(4.0, 6.0)];
-            let yaw = rng.range(-10.0, 10.0).to_radians();
-            // Keep the footprint (rotated) clear of the street cross by 1 m.
-            let reach = half_size[0].max(half_size[1]) * 1.2;
-            let d = (street_half_width + 1.0 + reach).max(rng.range(11.0, 13.0));
-            let brick = rng.uniform() < 0.5;
-            let wall = if brick {
-                let r = rng.range(0.45, 0.6);
-                [r, r * rng.range(0.45, 0.6), r * rng.range(0.3, 0.4)]
-            } else {
-                palettes[rng.below(palettes.len() as u64) as usize]
-            };
-            let style = FacadeStyle {
-                brick,
-                wall,
-                frame: if rng.uniform() < 0.5 {
-                    [0.85, 0.85, 0.82]
-                } else {
-                    [0.2, 0.2, 0.22]
-                },
-                floor_height: rng.range(3.0, 3.6),
-                bay_width: rng.range(2.6, 3.6),
-                window_size: [rng.range(1.0, 1.6), rng.range(1.3, 1.8)],
-                sill: rng.range(0.8, 1.0),
-                blank_probability: rng.range(0.05, 0.2),
-                roof: {
-                    let g = rng.range(0.35, 0.55);
-                    [g, g * rng.range(0.9, 1.0), g * rng.range(0.85, 1.0)]
-                },
-                seed: options.seed.wrapping_mul(1000).wrapping_add(q as u64),
-            };
-            buildings.push(RenderBuilding {
-                center: [sx * d, sy * d],
-                half_size,
-                yaw,
-                height: rng.range(10.0, 22.0),
-                style,
-            });
+        match options.layout {
+            CityLayout::Cross => {
+                for (q, (sx, sy)) in [(1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)]
+                    .iter()
+                    .enumerate()
+                {
+                    let half_size = [rng.range(4.0, 6.0), rng.range(4.0, 6.0)];
+                    let yaw = rng.range(-10.0, 10.0).to_radians();
+                    // Keep the footprint (rotated) clear of the street cross by 1 m.
+                    let reach = half_size[0].max(half_size[1]) * 1.2;
+                    let d = (street_half_width + 1.0 + reach).max(rng.range(11.0, 13.0));
+                    let style = facade_style(
+                        &mut rng,
+                        &palettes,
+                        options.seed.wrapping_mul(1000).wrapping_add(q as u64),
+                    );
+                    buildings.push(RenderBuilding {
+                        center: [sx * d, sy * d],
+                        half_size,
+                        yaw,
+                        height: rng.range(10.0, 22.0),
+                        style,
+                    });
+                }
+            }
+            CityLayout::Grid { blocks } => {
+                for index in 0..blocks * blocks {
+                    let half_size = [rng.range(4.0, 6.0), rng.range(4.0, 6.0)];
+                    let yaw = rng.range(-10.0, 10.0).to_radians();
+                    // The default's bound on the rotated footprint, 1 m clear of the streets.
+                    let reach = half_size[0].max(half_size[1]) * 1.2;
+                    let shift = [rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)];
+                    let center =
+                        city_grid::building_center(blocks, index, reach, street_half_width, shift);
+                    // Keys below 1000 per seed, as the default's: distinct per building.
+                    let style = facade_style(
+                        &mut rng,
+                        &palettes,
+                        options.seed.wrapping_mul(1000).wrapping_add(index as u64),
+                    );
+                    buildings.push(RenderBuilding {
+                        center,
+                        half_size,
+                        yaw,
+                        height: rng.range(10.0, 22.0),
+                        style,
+                    });
+                }
+            }
         }
         let sun_azimuth = rng.range(0.0, std::f64::consts::TAU);
         let sun_elevation = 50f64.to_radians();
@@ -503,36 +637,19 @@ impl RenderScene {
         );
 
         let mut cameras = Vec::new();
-        let (w, h) = (options.width, options.height);
         for i in 0..options.num_aerial {
-            let azimuth = std::f64::consts::TAU * i as f64 / options.num_aerial as f64
-                + rng.range(-10.0, 10.0).to_radians();
-            let tilt = (options.aerial_tilt_deg + rng.range(-3.0, 3.0)).to_radians();
-            let target = Vector3::new(rng.range(-4.0, 4.0), rng.range(-4.0, 4.0), 6.0);
-            // Direction from the camera to the target, `tilt` away from nadir.
-            let forward = Vector3::new(
-                -azimuth.cos() * tilt.sin(),
-                -azimuth.sin() * tilt.sin(),
-                -tilt.cos(),
-            );
-            let altitude = options.aerial_altitude + rng.range(-5.0, 5.0);
-            let dist = (altitude - target.z) / tilt.cos();
-            let center = target - forward * dist;
-            let roll = rng
-                .range(-options.aerial_max_roll_deg, options.aerial_max_roll_deg)
-                .to_radians();
-            let rotation = look_rotation(&forward, roll);
-            cameras.push(RenderCamera {
-                name: format!("aerial/a{i:02}.png"),
-                aerial: true,
-                focal: options.aerial_focal,
-                width: w,
-                height: h,
-                cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
-            });
+            let (around, azimuth) = match options.layout {
+                CityLayout::Cross => (
+                    [0.0, 0.0],
+                    std::f64::consts::TAU * i as f64 / options.num_aerial as f64
+                        + rng.range(-10.0, 10.0).to_radians(),
+                ),
+                CityLayout::Grid { blocks } => city_grid::aerial_ring(options, blocks, i, &mut rng),
+            };
+            cameras.push(aerial_view(options, i, around, azimuth, &mut rng));
         }
         for j in 0..options.num_ground {
-            cameras.push(ground_view(options, j, &mut rng));
+            cameras.push(street_view(options, street_half_width, j, &mut rng));
         }
         let mut scene = RenderScene {
             options: options.clone(),
@@ -585,7 +702,7 @@ impl RenderScene {
                 let mut rng = Rng::new(
                     self.options.seed ^ 0x7A1C_0000_0000 ^ ((j as u64) << 16) ^ attempt as u64,
                 );
-                let candidate = ground_view(&self.options, j, &mut rng);
+                let candidate = street_view(&self.options, self.street_half_width, j, &mut rng);
                 if self.building_around(&candidate).is_some() {
                     continue;
                 }
@@ -631,14 +748,7 @@ impl RenderScene {
                     if *j == index {
                         return false;
                     }
-                    let Some([x, y]) = other.project(&hit.point_in_world) else {
-                        return false;
-                    };
-                    if !(x >= 0.0
-                        && y >= 0.0
-                        && x < f64::from(other.width)
-                        && y < f64::from(other.height))
-                    {
+                    if !other.in_frame(&hit.point_in_world) {
                         return false;
                     }
                     let oc = other.center_in_world();
@@ -670,6 +780,98 @@ impl RenderScene {
         } else {
             supported as f64 / total as f64
         }
+    }
+
+    /// The facade ground sampling distances (m per pixel: distance over focal) of
+    /// the aerial (`aerial`) or the street-level views, sorted: 4 rays per image near
+    /// its centre, at (0.5, 0.5), (0.3, 0.5), (0.7, 0.5) and (0.5, 0.35) of the frame,
+    /// facade hits only. The measure the lenses of decision 180 were chosen on.
+    pub fn facade_gsd(&self, aerial: bool) -> Vec<f64> {
+        let mut out = Vec::new();
+        for cam in self.cameras.iter().filter(|c| c.aerial == aerial) {
+            let c = cam.center_in_world();
+            let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+            for (fx, fy) in [(0.5, 0.5), (0.3, 0.5), (0.7, 0.5), (0.5, 0.35)] {
+                let dir = cam.ray_in_world(fx * w, fy * h);
+                if let Some(hit) = self.cast(&c, &dir) {
+                    if matches!(hit.surface, HitSurface::Facade { .. }) {
+                        out.push(hit.t / cam.focal);
+                    }
+                }
+            }
+        }
+        out.sort_by(f64::total_cmp);
+        out
+    }
+
+    /// The surface points view `index` sees: the hits of a 40 x 30 grid of rays over
+    /// its image (rays into the sky hit nothing and are left out).
+    fn grid_hits(&self, index: usize) -> Vec<Vector3<f64>> {
+        let cam = &self.cameras[index];
+        let c = cam.center_in_world();
+        let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+        (0..30)
+            .flat_map(|gy| (0..40).map(move |gx| (gx, gy)))
+            .filter_map(|(gx, gy)| {
+                let dir = cam.ray_in_world(
+                    (f64::from(gx) + 0.5) / 40.0 * w,
+                    (f64::from(gy) + 0.5) / 30.0 * h,
+                );
+                self.cast(&c, &dir).map(|hit| hit.point_in_world)
+            })
+            .collect()
+    }
+
+    /// Share of `points` that view `b` sees: in its frame and unoccluded; 0 for none.
+    fn seen_share(&self, points: &[Vector3<f64>], b: usize) -> f64 {
+        let other = &self.cameras[b];
+        let oc = other.center_in_world();
+        let seen = points
+            .iter()
+            .filter(|p| {
+                let v = *p - oc;
+                let dist = v.norm();
+                other.in_frame(p)
+                    && self
+                        .cast(&oc, &(v / dist))
+                        .is_some_and(|o| (o.t - dist).abs() < 0.05)
+            })
+            .count();
+        if points.is_empty() {
+            0.0
+        } else {
+            seen as f64 / points.len() as f64
+        }
+    }
+
+    /// Share of the surface view `a` sees (a 40 x 30 grid of rays over its image;
+    /// rays into the sky are not counted) that view `b` sees too: in its frame and
+    /// unoccluded. 0 when `a` sees no surface.
+    pub fn overlap_share(&self, a: usize, b: usize) -> f64 {
+        self.seen_share(&self.grid_hits(a), b)
+    }
+
+    /// Every pair of views `(a, b)`, `a < b`, with the larger of its two
+    /// [overlap shares](Self::overlap_share); a pair overlaps (shares visible
+    /// surface) when it is above 0. In parallel over the first view.
+    pub fn overlaps(&self) -> Vec<((usize, usize), f64)> {
+        let hits: Vec<Vec<Vector3<f64>>> = (0..self.cameras.len())
+            .into_par_iter()
+            .map(|i| self.grid_hits(i))
+            .collect();
+        let n = self.cameras.len();
+        (0..n)
+            .into_par_iter()
+            .flat_map_iter(|a| {
+                let hits = &hits;
+                (a + 1..n).map(move |b| {
+                    let share = self
+                        .seen_share(&hits[a], b)
+                        .max(self.seen_share(&hits[b], a));
+                    ((a, b), share)
+                })
+            })
+            .collect()
     }
 
     /// The nearest surface a ray from `origin` along unit `dir` hits.
@@ -736,6 +938,10 @@ impl RenderScene {
     /// What kind of ground lies at `(x, y)`, with the lane offset and the along-street
     /// coordinate of the nearest street.
     fn ground_kind(&self, x: f64, y: f64) -> (GroundKind, f64, f64) {
+        if let CityLayout::Grid { blocks } = self.options.layout {
+            let near = self.near_building(x, y);
+            return city_grid::ground_kind(blocks, self.street_half_width, near, x, y);
+        }
         let r = (x * x + y * y).sqrt();
         let ring_mid = self.options.ground_ring_radius;
         let ring = (r - ring_mid, ring_mid * y.atan2(x));
@@ -751,15 +957,19 @@ impl RenderScene {
         if best.0.abs() < hw {
             return (GroundKind::Street, best.0, best.1);
         }
-        let near_building = self.buildings.iter().any(|b| {
-            let l = b.to_local(&Vector3::new(x, y, 0.0));
-            l.x.abs() < b.half_size[0] + 2.5 && l.y.abs() < b.half_size[1] + 2.5
-        });
-        if near_building || best.0.abs() < hw + 2.0 {
+        if self.near_building(x, y) || best.0.abs() < hw + 2.0 {
             (GroundKind::Sidewalk, best.0, best.1)
         } else {
             (GroundKind::Grass, best.0, best.1)
         }
+    }
+
+    /// Whether `(x, y)` lies within 2.5 m of a footprint (the pavement around it).
+    fn near_building(&self, x: f64, y: f64) -> bool {
+        self.buildings.iter().any(|b| {
+            let l = b.to_local(&Vector3::new(x, y, 0.0));
+            l.x.abs() < b.half_size[0] + 2.5 && l.y.abs() < b.half_size[1] + 2.5
+        })
     }
 
     /// Unshaded material colour of a surface point seen with sample size `footprint`.
