@@ -58,11 +58,41 @@ fn large_city_has_its_counts_passes_the_capture_check_and_keeps_the_gsd_ratio() 
                 lowest = (share, cam.name.clone());
             }
         }
+        // The walk stays 1 m or more clear of the footprints (module docs).
+        let nearest = scene
+            .cameras
+            .iter()
+            .filter(|c| !c.aerial)
+            .flat_map(|c| {
+                let p = c.center_in_world();
+                scene
+                    .buildings
+                    .iter()
+                    .map(move |b| b.footprint_distance(&p))
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            nearest >= 1.0,
+            "seed {seed}: a street view {nearest:.2} m from a wall"
+        );
+        // Street views the capture check drew again.
+        let unchecked = RenderScene::generate(&RenderOptions {
+            seed,
+            min_supported_share: 0.0,
+            ..RenderOptions::large(800, 600)
+        })
+        .expect("unchecked");
+        let redrawn = unchecked
+            .cameras
+            .iter()
+            .zip(&scene.cameras)
+            .filter(|(a, b)| a != b)
+            .count();
         // The GSD of decision 180.
         let (ga, gg) = (scene.facade_gsd(true), scene.facade_gsd(false));
         let ratio = median(&ga) / median(&gg);
         eprintln!(
-            "seed {seed}: facade GSD aerial median {:.1} cm, ground median {:.1} cm (range {:.1}-{:.1}), ratio {ratio:.2}; lowest capture share {:.0} % ({})",
+            "seed {seed}: facade GSD aerial median {:.1} cm, ground median {:.1} cm (range {:.1}-{:.1}), ratio {ratio:.2}; lowest capture share {:.0} % ({}); {redrawn} views drawn again; nearest wall {nearest:.2} m",
             100.0 * median(&ga),
             100.0 * median(&gg),
             100.0 * gg[0],

@@ -450,14 +450,6 @@ fn colmap_model_converter_reads_the_gt_model() {
     }
 }
 
-/// Distance (m) in the ground plane from `p` to the footprint of `b`.
-fn footprint_distance(b: &tiepoint::synthetic::render::RenderBuilding, p: &Vector3<f64>) -> f64 {
-    let l = b.to_local(p);
-    let dx = (l.x.abs() - b.half_size[0]).max(0.0);
-    let dy = (l.y.abs() - b.half_size[1]).max(0.0);
-    dx.hypot(dy)
-}
-
 #[test]
 fn street_level_cameras_see_facades_at_the_papers_aerial_ground_detail_ratio() {
     // The documented geometry of the default scene (render module docs, decision
@@ -476,35 +468,16 @@ fn street_level_cameras_see_facades_at_the_papers_aerial_ground_detail_ratio() {
             ..RenderOptions::default()
         })
         .expect("scene");
-        let mut gsd = |aerial: bool| -> Vec<f64> {
-            let mut out = Vec::new();
-            for cam in scene.cameras.iter().filter(|c| c.aerial == aerial) {
-                let c = cam.center_in_world();
-                if !aerial {
-                    for b in &scene.buildings {
-                        nearest = nearest.min(footprint_distance(b, &c));
-                    }
-                }
-                let (w, h) = (f64::from(cam.width), f64::from(cam.height));
-                for (fx, fy) in [(0.5, 0.5), (0.3, 0.5), (0.7, 0.5), (0.5, 0.35)] {
-                    let dir = cam.ray_in_world(fx * w, fy * h);
-                    if let Some(hit) = scene.cast(&c, &dir) {
-                        if matches!(
-                            hit.surface,
-                            tiepoint::synthetic::render::HitSurface::Facade { .. }
-                        ) {
-                            // Metres per pixel across the line of sight: distance
-                            // over focal (as the docs state it; obliquity aside).
-                            out.push(hit.t * dir.norm() / cam.focal);
-                        }
-                    }
-                }
+        for cam in scene.cameras.iter().filter(|c| !c.aerial) {
+            let c = cam.center_in_world();
+            for b in &scene.buildings {
+                nearest = nearest.min(b.footprint_distance(&c));
             }
-            out.sort_by(|a, b| a.total_cmp(b));
-            out
-        };
-        let aerial = gsd(true);
-        let ground = gsd(false);
+        }
+        // Metres per pixel across the line of sight, distance over focal (as the
+        // docs state it; obliquity aside), near the image centres.
+        let aerial = scene.facade_gsd(true);
+        let ground = scene.facade_gsd(false);
         assert!(
             !aerial.is_empty() && !ground.is_empty(),
             "seed {seed}: no facade hits"

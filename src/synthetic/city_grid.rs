@@ -160,8 +160,8 @@ fn ring_centers(blocks: usize) -> Vec<[f64; 2]> {
     out
 }
 
-/// The ring centre, heading (azimuth of the camera seen from its target) and its
-/// jitter range of aerial view `i` (module docs): ring `r` holds the views
+/// The ring centre and heading (azimuth of the camera seen from its target) of
+/// aerial view `i` (module docs): ring `r` holds the views
 /// `r * n / rings .. (r + 1) * n / rings`.
 pub fn aerial_ring(
     options: &RenderOptions,

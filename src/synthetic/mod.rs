@@ -6,7 +6,8 @@
 //! with its ground truth cameras and surface: the input of the demo, where matchers
 //! are compared on pixels. [`object`] ray casts a nearly symmetric temple on a dark
 //! floor seen from a ring of cameras, the scene of the failure of symmetric
-//! objects; [`export::SceneKind`] names the two rendered scenes. [`scene`] is purely geometric (no images): 3D points sampled on a few box
+//! objects; [`city_grid`] lays out the large city (3 x 3 buildings on a grid of
+//! streets, 200 views); [`export::SceneKind`] names the rendered scenes. [`scene`] is purely geometric (no images): 3D points sampled on a few box
 //! "buildings" (facades and roofs) and on the ground plane, observed by aerial
 //! oblique cameras high above and by ground cameras at street level, each group
 //! with its own COLMAP camera models (some with lens distortion). Every observation

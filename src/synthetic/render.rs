@@ -4,8 +4,9 @@
 //!
 //! Decisions and assumptions:
 //! - World frame: metres, `z` up, ground plane `z = 0`, buildings around the origin
-//!   (one per quadrant of a street cross, a ring road around them). Camera frames are
-//!   COLMAP's (x right, y down, z forward); poses are `cam_from_world`.
+//!   (one per quadrant of a street cross, a ring road around them; the large city,
+//!   [`CityLayout::Grid`], has one per block of a grid of streets: [`super::city_grid`]).
+//!   Camera frames are COLMAP's (x right, y down, z forward); poses are `cam_from_world`.
 //! - Cameras are PINHOLE (no distortion) with the principal point at the image centre.
 //!   Pixel convention: COLMAP's, the centre of the first pixel is (0.5, 0.5); pixel
 //!   `(col, row)` covers `[col, col + 1) x [row, row + 1)` and its samples are the
@@ -295,6 +296,14 @@ impl RenderBuilding {
     pub fn to_world(&self, p_local: &Vector3<f64>) -> Vector3<f64> {
         let v = self.dir_to_world(p_local);
         Vector3::new(v.x + self.center[0], v.y + self.center[1], p_local.z)
+    }
+
+    /// Distance (m) in the ground plane from a world point to the footprint (0 inside).
+    pub fn footprint_distance(&self, point_in_world: &Vector3<f64>) -> f64 {
+        let l = self.to_local(point_in_world);
+        let dx = (l.x.abs() - self.half_size[0]).max(0.0);
+        let dy = (l.y.abs() - self.half_size[1]).max(0.0);
+        dx.hypot(dy)
     }
 
     /// The eight corners in the world frame (bottom four then top four).
