@@ -32,6 +32,12 @@ python="$venv/bin/python"
 works() {
     "$1" -c "import pycolmap; assert pycolmap.__version__ == '$version'" >/dev/null 2>&1
 }
+# One maker at a time: concurrent callers (tests run in parallel) would otherwise each
+# build a venv and replace the one another caller is already using. A waiter then
+# finds the finished environment.
+mkdir -p "$cache"
+exec 9> "$cache/.venv-pycolmap-$version.lock"
+flock 9
 if [[ -x $python ]] && works "$python"; then
     echo "$python"
     exit 0
@@ -47,7 +53,6 @@ if [[ -z $base ]]; then
     echo "pycolmap_venv.sh: no python3 with venv (apt-get install -y python3-venv)" >&2
     exit 2
 fi
-mkdir -p "$cache"
 tmp=$(mktemp -d "$cache/.venv-pycolmap-XXXXXX")
 trap 'rm -rf "$tmp"' EXIT
 echo "pycolmap_venv.sh: installing pycolmap==$version into $venv" >&2
