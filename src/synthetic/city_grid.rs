@@ -28,9 +28,8 @@
 //!   cars are its own and do not repeat from street to street.
 use nalgebra::Vector3;
 
-use super::render::{look_rotation, RenderCamera, RenderOptions};
+use super::render::{street_camera, RenderCamera, RenderOptions};
 use super::render_texture::GroundKind;
-use crate::geometry::rigid3::Rigid3;
 use crate::util::rng::Rng;
 
 /// Distance between the centres of neighbouring blocks (m).
@@ -130,23 +129,7 @@ pub fn ground_view(
     } else {
         std::f64::consts::PI
     };
-    let heading = facing + rng.range(-10.0, 10.0).to_radians();
-    let pitch = rng.range(7.0, 13.0).to_radians();
-    let forward = Vector3::new(
-        heading.cos() * pitch.cos(),
-        heading.sin() * pitch.cos(),
-        pitch.sin(),
-    );
-    let roll = rng.range(-2.0, 2.0).to_radians();
-    let rotation = look_rotation(&forward, roll);
-    RenderCamera {
-        name: format!("ground/g{j:03}.png"),
-        aerial: false,
-        focal: options.ground_focal,
-        width: options.width,
-        height: options.height,
-        cam_from_world: Rigid3::from_rotation_matrix(&rotation, -(rotation * center)),
-    }
+    street_camera(options, format!("ground/g{j:03}.png"), center, facing, rng)
 }
 
 /// The inner street crossings the aerial rings are centred on, row by row.

@@ -469,7 +469,25 @@ fn ground_view(options: &RenderOptions, j: usize, rng: &mut Rng) -> RenderCamera
         radius * azimuth.sin(),
         options.ground_camera_height,
     );
-    let heading = azimuth + std::f64::consts::PI + rng.range(-10.0, 10.0).to_radians();
+    street_camera(
+        options,
+        format!("ground/g{j:02}.png"),
+        center,
+        azimuth + std::f64::consts::PI,
+        rng,
+    )
+}
+
+/// A street-level camera at `center` facing `facing` (radians from +x): heading
+/// jittered by ±10°, pitched up 7–13°, rolled ±2° (drawn from `rng` in that order).
+pub fn street_camera(
+    options: &RenderOptions,
+    name: String,
+    center: Vector3<f64>,
+    facing: f64,
+    rng: &mut Rng,
+) -> RenderCamera {
+    let heading = facing + rng.range(-10.0, 10.0).to_radians();
     let pitch = rng.range(7.0, 13.0).to_radians();
     let forward = Vector3::new(
         heading.cos() * pitch.cos(),
@@ -479,7 +497,7 @@ fn ground_view(options: &RenderOptions, j: usize, rng: &mut Rng) -> RenderCamera
     let roll = rng.range(-2.0, 2.0).to_radians();
     let rotation = look_rotation(&forward, roll);
     RenderCamera {
-        name: format!("ground/g{j:02}.png"),
+        name,
         aerial: false,
         focal: options.ground_focal,
         width: options.width,
