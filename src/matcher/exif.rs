@@ -79,17 +79,23 @@ pub fn focal_length_prior(path: &Path, width: u32, height: u32) -> Option<f64> {
     read_jpeg_exif(&bytes)?.focal_px(width, height)
 }
 
-/// The EXIF values of a JPEG file's bytes, `None` without an Exif APP1 segment whose
-/// TIFF block holds an Exif IFD with at least one entry.
-pub fn read_jpeg_exif(bytes: &[u8]) -> Option<ExifFocal> {
+/// The Exif APP1 segment of a JPEG's bytes, parsed (what a damaged segment still
+/// gives, too), or `None` when the bytes are not a JPEG or have no such segment.
+fn parse_jpeg_exif(bytes: &[u8]) -> Option<exif::Exif> {
     if !bytes.starts_with(&[0xFF, 0xD8]) {
         return None;
     }
     let tiff = exif::get_exif_attr_from_jpeg(&mut std::io::Cursor::new(bytes)).ok()?;
-    let parsed = match Reader::new().continue_on_error(true).read_raw(tiff) {
-        Ok(parsed) => parsed,
-        Err(e) => e.distill_partial_result(|_| {}).ok()?,
-    };
+    match Reader::new().continue_on_error(true).read_raw(tiff) {
+        Ok(parsed) => Some(parsed),
+        Err(e) => e.distill_partial_result(|_| {}).ok(),
+    }
+}
+
+/// The EXIF values of a JPEG file's bytes, `None` without an Exif APP1 segment whose
+/// TIFF block holds an Exif IFD with at least one entry.
+pub fn read_jpeg_exif(bytes: &[u8]) -> Option<ExifFocal> {
+    let parsed = parse_jpeg_exif(bytes)?;
     // Without an Exif IFD there is nothing to read (its pointer in IFD0 is missing or
     // unreadable).
     if !parsed
@@ -129,14 +135,7 @@ pub fn gps_position(path: &Path) -> Option<GpsPosition> {
 /// The GPS position of a JPEG file's bytes, or `None` (not a JPEG, no Exif APP1
 /// segment, no readable latitude and longitude).
 pub fn read_jpeg_gps(bytes: &[u8]) -> Option<GpsPosition> {
-    if !bytes.starts_with(&[0xFF, 0xD8]) {
-        return None;
-    }
-    let tiff = exif::get_exif_attr_from_jpeg(&mut std::io::Cursor::new(bytes)).ok()?;
-    let parsed = match Reader::new().continue_on_error(true).read_raw(tiff) {
-        Ok(parsed) => parsed,
-        Err(e) => e.distill_partial_result(|_| {}).ok()?,
-    };
+    let parsed = parse_jpeg_exif(bytes)?;
     let field = |tag: Tag| parsed.get_field(tag, In::PRIMARY).map(|f| &f.value);
     let first_byte = |tag: Tag| match field(tag)? {
         Value::Ascii(v) => v.first().and_then(|s| s.first()).copied(),
