@@ -438,23 +438,14 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
     };
     let pair_list = make_pair_list(&db, &registered, options, features, &mut report)?;
 
-    let sources: Vec<ImageSource> = registered
-        .iter()
-        .map(|r| ImageSource {
-            name: r.name.clone(),
-            path: options.image_path.join(&r.name),
-        })
-        .collect();
-    let extractor = Extractor::new(device.backend(), sources, Some(&store));
+    let extractor = Extractor::new(
+        device.backend(),
+        image_sources(&registered, options),
+        Some(&store),
+    );
     let matcher = PairMatcher {
-        extractor: &extractor,
-        store: &store,
-        registered: &registered,
-        options: options.pipeline_options(),
-        subpixel: options.subpixel_options(),
-        overwrite: options.overwrite,
         sources: (!shard_stores.is_empty()).then_some(shard_stores.as_slice()),
-        name_reused: false,
+        ..PairMatcher::new(&extractor, &store, &registered, options)
     };
     let all_pairs = matcher.match_all(&pair_list.pairs, started, &mut report)?;
     write_pairs(
@@ -654,13 +645,7 @@ fn make_pair_list(
         exif_positions(&mut pair_images, &options.image_path)?;
     }
     let pair_list = if spec.needs_retrieval() {
-        let sources = registered
-            .iter()
-            .map(|r| ImageSource {
-                name: r.name.clone(),
-                path: options.image_path.join(&r.name),
-            })
-            .collect();
+        let sources = image_sources(registered, options);
         let extractor = Extractor::new(features.compute, sources, features.cache);
         let scoring_size = options.pipeline_options().scoring_image_size;
         let retriever = FeatureRetriever::new(&extractor, scoring_size);
@@ -756,6 +741,39 @@ struct PairMatcher<'a> {
 /// Totals of the sub-pixel stage: matches, moved, sum of the moves in pixels.
 #[derive(Default)]
 struct SubpixelTotals(usize, usize, f64);
+
+/// The image files of `registered`, for the extractor.
+fn image_sources(registered: &[Registered], options: &MatchJobOptions) -> Vec<ImageSource> {
+    registered
+        .iter()
+        .map(|r| ImageSource {
+            name: r.name.clone(),
+            path: options.image_path.join(&r.name),
+        })
+        .collect()
+}
+
+impl<'a> PairMatcher<'a> {
+    /// The matcher of a job's options that computes what its store lacks and names
+    /// nothing it reads.
+    fn new(
+        extractor: &'a Extractor<'a>,
+        store: &'a MatchStore,
+        registered: &'a [Registered],
+        options: &MatchJobOptions,
+    ) -> Self {
+        PairMatcher {
+            extractor,
+            store,
+            registered,
+            options: options.pipeline_options(),
+            subpixel: options.subpixel_options(),
+            overwrite: options.overwrite,
+            sources: None,
+            name_reused: false,
+        }
+    }
+}
 
 impl PairMatcher<'_> {
     /// Every pair's matches (stored or computed now), in the order of `pairs`; the

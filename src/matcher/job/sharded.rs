@@ -9,8 +9,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use super::{
-    make_pair_list, register_images, MatchJobError, MatchJobOptions, MatchJobReport, PairFeatures,
-    PairMatcher, Registered,
+    image_sources, make_pair_list, register_images, MatchJobError, MatchJobOptions, MatchJobReport,
+    PairFeatures, PairMatcher, Registered,
 };
 use crate::colmap::database::Database;
 use crate::matcher::compute::MatchCompute;
@@ -139,23 +139,10 @@ pub(super) fn run_shard(
     if options.stats_path.is_some() {
         eprintln!("note: --stats_path is written by tiepoint merge_shards, not by a shard");
     }
-    let sources: Vec<ImageSource> = registered
-        .iter()
-        .map(|r| ImageSource {
-            name: r.name.clone(),
-            path: options.image_path.join(&r.name),
-        })
-        .collect();
-    let extractor = Extractor::new(backend, sources, Some(&store));
+    let extractor = Extractor::new(backend, image_sources(&registered, options), Some(&store));
     let matcher = PairMatcher {
-        extractor: &extractor,
-        store: &store,
-        registered: &registered,
-        options: options.pipeline_options(),
-        subpixel: options.subpixel_options(),
-        overwrite: options.overwrite,
-        sources: None,
         name_reused: true,
+        ..PairMatcher::new(&extractor, &store, &registered, options)
     };
     matcher.match_all(&mine, started, &mut report)?;
     eprint!("{}", extractor.stage_times().table(started.elapsed()));
