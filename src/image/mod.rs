@@ -85,27 +85,48 @@ impl GrayImage {
 
     /// Bilinear value at COLMAP pixel coordinates (first pixel centre at 0.5);
     /// `None` unless all four neighbours are inside.
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, x: f64, y: f64) -> Option<f64> {
         let xa = x - 0.5;
         let ya = y - 0.5;
-        let x0 = xa.floor();
-        let y0 = ya.floor();
-        if !(x0 >= 0.0 && y0 >= 0.0) {
+        if !(xa >= 0.0 && ya >= 0.0) {
             return None;
         }
-        let (c, r) = (x0 as usize, y0 as usize);
-        if c + 1 >= self.width || r + 1 >= self.height {
+        // Truncation is the floor of a non-negative value, inline where `floor` is a
+        // libm call on baseline x86-64 (the patch matcher's hottest line).
+        let (c, r) = (xa as usize, ya as usize);
+        if c >= self.width.saturating_sub(1) || r >= self.height.saturating_sub(1) {
             return None;
         }
-        let fx = xa - x0;
-        let fy = ya - y0;
+        Some(self.bilinear(xa, ya, c, r))
+    }
+
+    /// [`sample`](Self::sample) where the caller knows it is inside (by
+    /// [`inside`](Self::inside)): the same value, without the branches.
+    #[inline(always)]
+    pub fn sample_inside(&self, x: f64, y: f64) -> f64 {
+        let xa = x - 0.5;
+        let ya = y - 0.5;
+        self.bilinear(xa, ya, xa as usize, ya as usize)
+    }
+
+    /// Whether [`sample`](Self::sample) is `Some` at every point of the rectangle
+    /// `[x0, x1] × [y0, y1]` (each axis's valid set is an interval, so its corners
+    /// decide).
+    pub fn inside(&self, x0: f64, x1: f64, y0: f64, y1: f64) -> bool {
+        self.sample(x0, y0).is_some() && self.sample(x1, y1).is_some()
+    }
+
+    #[inline(always)]
+    fn bilinear(&self, xa: f64, ya: f64, c: usize, r: usize) -> f64 {
+        let fx = xa - c as f64;
+        let fy = ya - r as f64;
         let i = r * self.width + c;
         let v00 = self.data[i] as f64;
         let v01 = self.data[i + 1] as f64;
         let v10 = self.data[i + self.width] as f64;
         let v11 = self.data[i + self.width + 1] as f64;
-        Some((1.0 - fy) * ((1.0 - fx) * v00 + fx * v01) + fy * ((1.0 - fx) * v10 + fx * v11))
+        (1.0 - fy) * ((1.0 - fx) * v00 + fx * v01) + fy * ((1.0 - fx) * v10 + fx * v11)
     }
 }
 

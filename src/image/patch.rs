@@ -193,6 +193,52 @@ fn sample_template(
     } else {
         &[0.0]
     };
+    // The sample points are an affine image of a square: inside the box of its
+    // corners (widened far beyond rounding), one check replaces the per-sample ones.
+    let e = h as f64 + sub[sub.len() - 1];
+    let corners = [(-e, -e), (e, -e), (-e, e), (e, e)]
+        .map(|(x, y)| reference_xy + ref_from_target * Vector2::new(x, y));
+    let margin = 1e-6;
+    let lo = |f: fn(&Vector2<f64>) -> f64| corners.iter().map(f).fold(f64::INFINITY, f64::min);
+    let hi = |f: fn(&Vector2<f64>) -> f64| corners.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+    let inside = reference.inside(
+        lo(|p| p.x) - margin,
+        hi(|p| p.x) + margin,
+        lo(|p| p.y) - margin,
+        hi(|p| p.y) + margin,
+    );
+    if inside {
+        template_from(
+            |x, y| Some(reference.sample_inside(x, y)),
+            reference_xy,
+            ref_from_target,
+            sub,
+            h,
+            n,
+        )
+    } else {
+        template_from(
+            |x, y| reference.sample(x, y),
+            reference_xy,
+            ref_from_target,
+            sub,
+            h,
+            n,
+        )
+    }
+}
+
+/// [`sample_template`]'s loop over the template pixels and their sub-grid, reading
+/// the reference through `sample`.
+#[inline(always)]
+fn template_from(
+    sample: impl Fn(f64, f64) -> Option<f64>,
+    reference_xy: Vector2<f64>,
+    ref_from_target: &Matrix2<f64>,
+    sub: &[f64],
+    h: i64,
+    n: usize,
+) -> Option<Vec<f64>> {
     let mut template = Vec::with_capacity(n);
     for dy in -h..=h {
         for dx in -h..=h {
@@ -201,7 +247,7 @@ fn sample_template(
                 for &sx in sub {
                     let q = Vector2::new(dx as f64 + sx, dy as f64 + sy);
                     let p = reference_xy + ref_from_target * q;
-                    sum += reference.sample(p.x, p.y)?;
+                    sum += sample(p.x, p.y)?;
                 }
             }
             template.push(sum / (sub.len() * sub.len()) as f64);
@@ -244,42 +290,61 @@ fn integer_search(
     let n = side * side;
     // The target region sampled once around the observation.
     let big = (2 * (h + r) + 1) as usize;
+    let e = (h + r) as f64;
+    let (x, y) = (target_xy.x, target_xy.y);
+    if !target.inside(x - e, x + e, y - e, y + e) {
+        return Err(PatchOutcome::OutsideImage);
+    }
     let mut region = Vec::with_capacity(big * big);
     for dy in -(h + r)..=(h + r) {
         for dx in -(h + r)..=(h + r) {
-            match target.sample(target_xy.x + dx as f64, target_xy.y + dy as f64) {
-                Some(v) => region.push(v),
-                None => return Err(PatchOutcome::OutsideImage),
-            }
+            region.push(target.sample_inside(x + dx as f64, y + dy as f64));
         }
     }
     let mut best = (f64::NEG_INFINITY, 0i64, 0i64);
     // Zero-normalised correlation in one pass over the region (the template is zero
-    // mean, so the window's mean only enters its variance).
+    // mean, so the window's mean only enters its variance). A few offsets of a row at
+    // a time, each offset's sums in its own lane: every lane adds in the template's
+    // row-major order, as a per-offset loop would, so the scores are the same bits
+    // while the lanes vectorise.
     let template_sum: f64 = template_norm.iter().sum();
-    let score = |ox: i64, oy: i64| {
-        let (mut sw, mut sww, mut swt) = (0.0, 0.0, 0.0);
-        for wy in 0..side {
-            let start = (wy as i64 + oy + r) as usize * big + (ox + r) as usize;
-            let row = &region[start..start + side];
-            let trow = &template_norm[wy * side..(wy + 1) * side];
-            for (w, t) in row.iter().zip(trow) {
-                sw += w;
-                sww += w * w;
-                swt += w * t;
-            }
-        }
-        let nf = n as f64;
-        let mean = sw / nf;
-        let sxx = sww - sw * mean;
-        if sxx <= 1e-12 {
-            return 0.0;
-        }
-        (swt - mean * template_sum) / (sxx * nf).sqrt()
-    };
+    let offsets = (2 * r + 1) as usize;
+    // Lanes of `LANES` offsets kept in registers over the whole template; the
+    // region is padded so the last, partial lane reads inside it.
+    const LANES: usize = 4;
+    region.resize(big * big + LANES, 0.0);
+    let mut sw = vec![0.0; offsets + LANES];
+    let mut sww = vec![0.0; offsets + LANES];
+    let mut swt = vec![0.0; offsets + LANES];
+    let nf = n as f64;
     for oy in -r..=r {
-        for ox in -r..=r {
-            let c = score(ox, oy);
+        for k0 in (0..offsets).step_by(LANES) {
+            let (mut a, mut b, mut c) = ([0.0f64; LANES], [0.0f64; LANES], [0.0f64; LANES]);
+            for wy in 0..side {
+                let start = (wy as i64 + oy + r) as usize * big + k0;
+                let row = &region[start..start + side + LANES];
+                let trow = &template_norm[wy * side..(wy + 1) * side];
+                for (wx, &t) in trow.iter().enumerate() {
+                    let w: &[f64; LANES] = row[wx..wx + LANES].try_into().expect("lane");
+                    for l in 0..LANES {
+                        a[l] += w[l];
+                        b[l] += w[l] * w[l];
+                        c[l] += w[l] * t;
+                    }
+                }
+            }
+            sw[k0..k0 + LANES].copy_from_slice(&a);
+            sww[k0..k0 + LANES].copy_from_slice(&b);
+            swt[k0..k0 + LANES].copy_from_slice(&c);
+        }
+        for (k, ox) in (-r..=r).enumerate() {
+            let mean = sw[k] / nf;
+            let sxx = sww[k] - sw[k] * mean;
+            let c = if sxx <= 1e-12 {
+                0.0
+            } else {
+                (swt[k] - mean * template_sum) / (sxx * nf).sqrt()
+            };
             if c > best.0 {
                 best = (c, ox, oy);
             }
@@ -309,31 +374,50 @@ fn lucas_kanade(
     let mut d = start;
     let mut gain = template_std;
     let mut bias = template_mean;
+    // The normal equations' entries of the gain and bias columns alone (J = (gx, gy,
+    // −t, −1)) do not depend on the offset: summed once, in the per-iteration order.
+    let (mut s_tt, mut s_t, mut s_1) = (0.0, 0.0, 0.0);
+    for &t in template_norm {
+        s_tt += t * t;
+        s_t += t;
+        s_1 += 1.0;
+    }
+    let side = (2 * h + 1) as usize;
+    let mut table = WindowSamples::default();
     for _ in 0..30 {
-        let mut jtj = Matrix4::<f64>::zeros();
-        let mut jtr = Vector4::<f64>::zeros();
-        let mut k = 0;
-        for dy in -h..=h {
-            for dx in -h..=h {
-                let x = target_xy.x + d.x + dx as f64;
-                let y = target_xy.y + d.y + dy as f64;
-                let (Some(v), Some(xp), Some(xm), Some(yp), Some(ym)) = (
-                    target.sample(x, y),
-                    target.sample(x + 0.5, y),
-                    target.sample(x - 0.5, y),
-                    target.sample(x, y + 0.5),
-                    target.sample(x, y - 0.5),
-                ) else {
-                    return Err(PatchOutcome::OutsideImage);
-                };
-                let t = template_norm[k];
-                k += 1;
-                let residual = v - gain * t - bias;
-                let j = Vector4::new(xp - xm, yp - ym, -t, -1.0);
-                jtj += j * j.transpose();
-                jtr += j * residual;
-            }
-        }
+        // The window's samples all lie in the rectangle of its outermost ones (the
+        // coordinates are monotone in dx, dy): inside it they come from shared
+        // horizontal interpolations, at the image border from per-sample checks.
+        let (ax, ay) = (target_xy.x + d.x, target_xy.y + d.y);
+        let (lo, hi) = (-h as f64, h as f64);
+        let sums = if target.inside(ax + lo - 0.5, ax + hi + 0.5, ay + lo - 0.5, ay + hi + 0.5) {
+            table.fill(target, ax, ay, h);
+            lk_sums(|j, i| Some(table.at(j, i)), template_norm, side, gain, bias)
+        } else {
+            let sample = |j: usize, i: usize| {
+                let x = ax + (i as i64 - h) as f64;
+                let y = ay + (j as i64 - h) as f64;
+                Some([
+                    target.sample(x, y)?,
+                    target.sample(x + 0.5, y)?,
+                    target.sample(x - 0.5, y)?,
+                    target.sample(x, y + 0.5)?,
+                    target.sample(x, y - 0.5)?,
+                ])
+            };
+            lk_sums(sample, template_norm, side, gain, bias)
+        };
+        let Some([xx, xy, yy, xt, x1, yt, y1, rx, ry, rt, r1]) = sums else {
+            return Err(PatchOutcome::OutsideImage);
+        };
+        #[rustfmt::skip]
+        let jtj = Matrix4::new(
+            xx, xy, xt, x1,
+            xy, yy, yt, y1,
+            xt, yt, s_tt, s_t,
+            x1, y1, s_t, s_1,
+        );
+        let jtr = Vector4::new(rx, ry, rt, r1);
         let Some(chol) = jtj.cholesky() else {
             return Err(PatchOutcome::NotConverged);
         };
@@ -349,6 +433,121 @@ fn lucas_kanade(
         }
     }
     Err(PatchOutcome::NotConverged)
+}
+
+/// One Gauss–Newton iteration's sums over the window: the normal equations'
+/// offset-dependent entries `xx, xy, yy, xt, x1, yt, y1` (each the products
+/// `J_a · J_b` that `J Jᵀ` adds, `J = (gx, gy, −t, −1)`, in row-major order) and
+/// `Jᵀr`. `samples(row, column)` gives a window pixel's value and its neighbours at
+/// ±½ px in x, then in y; `None` (it left the image) ends the sums.
+#[inline(always)]
+fn lk_sums(
+    samples: impl Fn(usize, usize) -> Option<[f64; 5]>,
+    template_norm: &[f64],
+    side: usize,
+    gain: f64,
+    bias: f64,
+) -> Option<[f64; 11]> {
+    let (mut xx, mut xy, mut yy) = (0.0, 0.0, 0.0);
+    let (mut xt, mut x1, mut yt, mut y1) = (0.0, 0.0, 0.0, 0.0);
+    let (mut rx, mut ry, mut rt, mut r1) = (0.0, 0.0, 0.0, 0.0);
+    for j in 0..side {
+        for i in 0..side {
+            let [v, xp, xm, yp, ym] = samples(j, i)?;
+            let gx = xp - xm;
+            let gy = yp - ym;
+            let t = template_norm[j * side + i];
+            let residual = v - gain * t - bias;
+            xx += gx * gx;
+            xy += gx * gy;
+            yy += gy * gy;
+            xt += gx * -t;
+            x1 += -gx;
+            yt += gy * -t;
+            y1 += -gy;
+            rx += gx * residual;
+            ry += gy * residual;
+            rt += -t * residual;
+            r1 += -residual;
+        }
+    }
+    Some([xx, xy, yy, xt, x1, yt, y1, rx, ry, rt, r1])
+}
+
+/// A window's Lucas–Kanade samples inside the image, bit for bit
+/// [`GrayImage::sample`]'s: the bilinear value is the vertical blend of two
+/// horizontal interpolations, and those depend on the column's and the row's own
+/// coordinates only, so each is computed once per image row instead of per sample.
+#[derive(Default)]
+struct WindowSamples {
+    /// Per window column: the horizontal interpolation at x, x + ½, x − ½ for every
+    /// image row from `first_row` (column-major, `rows` per column).
+    at_x: [Vec<f64>; 3],
+    rows: usize,
+    first_row: usize,
+    /// Per window row: (image row, fraction) of y, y + ½, y − ½.
+    at_y: [Vec<(usize, f64)>; 3],
+}
+
+impl WindowSamples {
+    /// The image row or column and fraction of coordinate `v`, as
+    /// [`GrayImage::sample`] splits it.
+    #[inline(always)]
+    fn split(v: f64) -> (usize, f64) {
+        let a = v - 0.5;
+        let c = a as usize;
+        (c, a - c as f64)
+    }
+
+    /// Fills the tables for the window of half size `h` at `(ax, ay)`, which
+    /// [`GrayImage::inside`] accepted with its ±½ px neighbours.
+    fn fill(&mut self, image: &GrayImage, ax: f64, ay: f64, h: i64) {
+        let shifts = [0.0, 0.5, -0.5];
+        for (k, shift) in shifts.iter().enumerate() {
+            self.at_y[k].clear();
+            for dy in -h..=h {
+                let y = ay + dy as f64;
+                self.at_y[k].push(Self::split(if k == 0 { y } else { y + shift }));
+            }
+        }
+        let rows = self.at_y.iter().flatten().map(|r| r.0);
+        let first = rows.clone().min().expect("a window row");
+        let last = rows.max().expect("a window row") + 1;
+        self.first_row = first;
+        self.rows = last - first + 1;
+        for (k, shift) in shifts.iter().enumerate() {
+            let table = &mut self.at_x[k];
+            table.clear();
+            for dx in -h..=h {
+                let x = ax + dx as f64;
+                let (c, fx) = Self::split(if k == 0 { x } else { x + shift });
+                for row in first..=last {
+                    let i = row * image.width + c;
+                    let (v0, v1) = (image.data[i] as f64, image.data[i + 1] as f64);
+                    table.push((1.0 - fx) * v0 + fx * v1);
+                }
+            }
+        }
+    }
+
+    /// Window pixel (row `j`, column `i`): the value at (x, y) and at (x ± ½, y),
+    /// (x, y ± ½), in `lk_sums`' order.
+    #[inline(always)]
+    fn at(&self, j: usize, i: usize) -> [f64; 5] {
+        let blend = |k: usize, (r, fy): (usize, f64)| {
+            let col = &self.at_x[k][i * self.rows..(i + 1) * self.rows];
+            let top = r - self.first_row;
+            (1.0 - fy) * col[top] + fy * col[top + 1]
+        };
+        let y0 = self.at_y[0][j];
+        [
+            blend(0, y0),
+            blend(1, y0),
+            blend(2, y0),
+            blend(0, self.at_y[1][j]),
+            blend(0, self.at_y[2][j]),
+        ]
+    }
 }
 
 /// Zero mean, unit standard deviation copy and the standard deviation; `None` for
