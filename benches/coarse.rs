@@ -2,8 +2,10 @@
 //!
 //! `cargo bench --bench coarse` (or `cargo bench --bench coarse -- 5400 21600` for
 //! chosen sizes; N = M, d = 64). For each size, smallest first:
-//! - the coarse matcher's wall time per pair and effective GFLOP/s, counting its two
-//!   similarity passes as 2 × 2·N·M·d flops (the exponentials and maxima are not counted);
+//! - the coarse matcher's wall time per pair and GFLOP/s, counting its one similarity
+//!   pass as 2·N·M·d flops (the exponentials, maxima and candidates are not counted),
+//!   and the same with the second pass it no longer needs (`match_coarse_two_pass`),
+//!   with the ratio of their CPU times;
 //! - peak RSS (VmHWM of /proc/self/status) after it, against the N×M f32 matrix it never
 //!   holds;
 //! then, last (the second allocates an N×2048 f32 output slab), the `gemm` crate's sgemm
@@ -14,7 +16,9 @@
 //! Descriptors: seeded normal rows with planted noisy copies (one per two cells), so the
 //! matcher finds and keeps matches as on real pairs.
 use std::time::Instant;
-use tiepoint::matcher::coarse::{match_coarse, CoarseOptions, TILE_COLS, TILE_ROWS};
+use tiepoint::matcher::coarse::{
+    match_coarse, match_coarse_two_pass, CoarseOptions, TILE_COLS, TILE_ROWS,
+};
 use tiepoint::util::rng::Rng;
 
 const DIM: usize = 64;
@@ -170,7 +174,7 @@ fn main() {
         let secs = start.elapsed().as_secs_f64();
         let cpu = cpu_seconds() - cpu0;
         let hwm = vm_hwm_kib().unwrap_or(0);
-        let flops = 2.0 * 2.0 * (n * n * DIM) as f64;
+        let flops = 2.0 * (n * n * DIM) as f64;
         let full_mib = (n * n * 4) as f64 / (1 << 20) as f64;
         println!(
             "N = M = {n:>6}: coarse {secs:8.3} s/pair ({cpu:.2} CPU s), {:7.1} GFLOP/s effective, \
@@ -179,6 +183,17 @@ fn main() {
             matches.len(),
             hwm as f64 / 1024.0,
             base_kib as f64 / 1024.0,
+        );
+        let cpu0 = cpu_seconds();
+        let start = Instant::now();
+        let two = match_coarse_two_pass(&a, &b, DIM, &opts).expect("two-pass coarse matching");
+        let secs2 = start.elapsed().as_secs_f64();
+        let cpu2 = cpu_seconds() - cpu0;
+        println!(
+            "N = M = {n:>6}: with the second pass {secs2:8.3} s/pair ({cpu2:.2} CPU s); \
+             two passes / one pass = {:.2} by CPU time; same matches: {}",
+            cpu2 / cpu.max(1e-9),
+            two == matches
         );
         rows.push((n, a, b, flops / secs * 1e-9, cpu));
     }
@@ -193,7 +208,7 @@ fn main() {
              ({cpu:.2} CPU s), {streamed:7.1} GFLOP/s; coarse / sgemm = {:.2} by wall time, \
              {:.2} by CPU time",
             coarse_gflops / streamed,
-            2.0 * cpu / coarse_cpu
+            cpu / coarse_cpu
         );
         let secs = sgemm_seconds(a, b, *n, *n);
         let slab = flops / secs * 1e-9;

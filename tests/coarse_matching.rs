@@ -3,8 +3,8 @@
 //! with lowest-index ties. Seeded random descriptors with planted matches, over sizes
 //! that are and are not multiples of the tile size, N ≠ M, and exact duplicates.
 use tiepoint::matcher::coarse::{
-    exp_nonpositive, log_normalizers, match_coarse, CoarseError, CoarseMatch, CoarseOptions,
-    DescriptorSet, TILE_COLS, TILE_ROWS,
+    candidates_per_line, exp_nonpositive, log_normalizers, match_coarse, match_coarse_two_pass,
+    CoarseError, CoarseMatch, CoarseOptions, DescriptorSet, MAX_CANDIDATES, TILE_COLS, TILE_ROWS,
 };
 use tiepoint::util::rng::Rng;
 
@@ -443,4 +443,45 @@ fn kernel_exponential_is_accurate() {
     }
     eprintln!("kernel exponential: worst relative error {worst:.2e}");
     assert!(worst < 5e-7, "worst relative error {worst:e}");
+}
+
+#[test]
+fn one_pass_with_candidates_equals_the_two_pass_matcher() {
+    // The second pass is the matcher's other path (θc below 1/MAX_CANDIDATES); the one
+    // pass keeps ⌊1/θc⌋ + 1 candidates per line. Thresholds from the paper's 0.2 to
+    // one that keeps MAX_CANDIDATES, sizes across tiles and blocks, weak and strong
+    // signal, exact duplicates.
+    // 0.2 as f32 lies just above 0.2: four entries at most reach it, five are kept.
+    assert_eq!(candidates_per_line(0.2), Some(5));
+    assert_eq!(candidates_per_line(0.25), Some(5));
+    assert_eq!(
+        candidates_per_line(1.0 / MAX_CANDIDATES as f32 + 1e-3),
+        Some(MAX_CANDIDATES)
+    );
+    assert_eq!(candidates_per_line(0.05), None);
+    assert_eq!(candidates_per_line(0.0), None);
+    let mut compared = 0;
+    for (seed, (n, m), planted, noise) in [
+        (31u64, (1337usize, 611usize), 500usize, 0.3),
+        (32, (TILE_ROWS + 1, 3 * TILE_COLS + 5), 250, 1.5),
+        (33, (8_500, 200), 200, 0.6),
+        (34, (2_000, 2_000), 1_000, 2.5),
+    ] {
+        let (mut a, b, _) = planted_pair(seed, n, m, planted, noise, 1.0);
+        // A repeated row: ties between rows of different blocks.
+        let row: Vec<f32> = a[..DIM].to_vec();
+        a[(n - 1) * DIM..].copy_from_slice(&row);
+        for threshold in [0.2f32, 0.5, 0.1, 0.07] {
+            let opts = CoarseOptions {
+                threshold,
+                ..CoarseOptions::default()
+            };
+            assert!(candidates_per_line(threshold).is_some());
+            let one = match_coarse(&a, &b, DIM, &opts).unwrap();
+            let two = match_coarse_two_pass(&a, &b, DIM, &opts).unwrap();
+            assert_eq!(one, two, "seed {seed}, θc {threshold}");
+            compared += one.len();
+        }
+    }
+    assert!(compared > 2_000, "{compared} matches compared");
 }

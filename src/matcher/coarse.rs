@@ -22,8 +22,17 @@
 //!   `T` is re-summed against its own maximum, so no term leaves f32's normal range),
 //!   merged into f64 running values; column statistics are reduced per row block and
 //!   merged in block order;
-//! - pass 2 recomputes the tiles and finds per row `argmax_j (S − lse_col/2)` and per
-//!   column `argmax_i (S − lse_row/2)` (both equal to the argmax of `ln P`);
+//! - pass 1 also keeps, per row and per column, the `K = ⌊1/θc⌋ + 1` largest
+//!   similarities ([`candidates_per_line`]). That is enough to decide every match: a
+//!   kept pair has `P ≥ θc`, so its row softmax is at least θc, and at most `⌊1/θc⌋`
+//!   entries of a row (the largest `S`: the softmax is monotone in `S`) can reach that;
+//!   any rival with `P ≥ θc` is among them too, and one outside has `P < θc`. So each
+//!   row's best among its candidates is the row's argmax whenever a match can come
+//!   from the row; the same for columns. They are compared as pass 2 compares, so the
+//!   output is pass 2's bit for bit. One gemm pass instead of two;
+//! - only when θc is so small that `K` would exceed [`MAX_CANDIDATES`], a pass 2
+//!   recomputes the tiles and finds per row `argmax_j (S − lse_col/2)` and per column
+//!   `argmax_i (S − lse_row/2)` (both equal to the argmax of `ln P`);
 //! - the mutual pairs get `P` from an f64 dot product and the f64 normalisers.
 //!
 //! Memory is O((N + M)·d + blocks·M + threads·tile): the row blocks are capped at
@@ -60,6 +69,20 @@ pub const TILE_COLS: usize = 512;
 pub const MAX_ROW_BLOCKS: usize = 32;
 /// Largest |S| accepted, so that `2S` and the exponentials stay finite in f32.
 pub const MAX_ABS_SIMILARITY: f32 = 1.0e30;
+/// Most candidates per row and column the one-pass matcher keeps (θc ≥ 1/16); a smaller
+/// θc takes the second pass instead, whose cost does not grow with it.
+pub const MAX_CANDIDATES: usize = 16;
+
+/// Candidates per row and per column that decide every match at threshold θc:
+/// `⌊1/θc⌋ + 1` (at most `⌊1/θc⌋` entries of a softmax reach θc; one more against
+/// rounding at the boundary). `None` when that exceeds [`MAX_CANDIDATES`] (or θc = 0).
+pub fn candidates_per_line(threshold: f32) -> Option<usize> {
+    if !(threshold > 0.0) {
+        return None;
+    }
+    let k = (1.0 / f64::from(threshold)).floor() + 1.0;
+    (k <= MAX_CANDIDATES as f64).then_some(k as usize)
+}
 
 /// Options of the coarse matcher.
 #[derive(Clone, Debug, PartialEq)]
@@ -254,7 +277,7 @@ pub fn log_normalizers(
     options: &CoarseOptions,
 ) -> Result<LogNormalizers, CoarseError> {
     let (a, b) = prepare_pair(desc_a, desc_b, dim, options)?;
-    Ok(pass_normalizers(&a, &b, dim))
+    Ok(pass_normalizers(&a, &b, dim, 0).0)
 }
 
 /// Coarse mutual-nearest-neighbour matches of the dual softmax (eqs. 1–3).
@@ -271,19 +294,103 @@ pub fn match_coarse(
     if a.rows == 0 || b.rows == 0 {
         return Ok(Vec::new());
     }
-    let norms = pass_normalizers(&a, &b, dim);
-    let (row_best, col_best) = pass_argmax(&a, &b, dim, &norms);
+    let (norms, row_best, col_best) = match candidates_per_line(options.threshold) {
+        Some(k) => {
+            let (norms, candidates) = pass_normalizers(&a, &b, dim, k);
+            let candidates = candidates.expect("k > 0 keeps candidates");
+            let (row_best, col_best) = best_of_candidates(&norms, &candidates);
+            (norms, row_best, col_best)
+        }
+        None => two_pass_argmax(&a, &b, dim),
+    };
+    Ok(mutual_matches(
+        &a, &b, dim, &norms, &row_best, &col_best, options,
+    ))
+}
+
+/// [`match_coarse`] always with the second pass (the matcher before the candidates),
+/// for tests and the benchmark to compare against.
+pub fn match_coarse_two_pass(
+    desc_a: &[f32],
+    desc_b: &[f32],
+    dim: usize,
+    options: &CoarseOptions,
+) -> Result<Vec<CoarseMatch>, CoarseError> {
+    let (a, b) = prepare_pair(desc_a, desc_b, dim, options)?;
+    if a.rows == 0 || b.rows == 0 {
+        return Ok(Vec::new());
+    }
+    let (norms, row_best, col_best) = two_pass_argmax(&a, &b, dim);
+    Ok(mutual_matches(
+        &a, &b, dim, &norms, &row_best, &col_best, options,
+    ))
+}
+
+fn two_pass_argmax(a: &Prepared, b: &Prepared, dim: usize) -> (LogNormalizers, Vec<u32>, Vec<u32>) {
+    let (norms, _) = pass_normalizers(a, b, dim, 0);
+    let (row_best, col_best) = pass_argmax(a, b, dim, &norms);
+    (norms, row_best, col_best)
+}
+
+/// `S(i, j)` in f64 from the prepared (scaled) descriptors.
+fn similarity_f64(a: &Prepared, b: &Prepared, dim: usize, i: usize, j: usize) -> f64 {
+    a.data[i * dim..(i + 1) * dim]
+        .iter()
+        .zip(&b.data[j * dim..(j + 1) * dim])
+        .map(|(&x, &y)| f64::from(x) * f64::from(y))
+        .sum()
+}
+
+/// Per row the candidate column of the largest `ln P`, per column the candidate row;
+/// `u32::MAX` for a line without candidates. Compared as pass 2 compares (the tile's
+/// f32 `S` less half the other side's f32 normaliser, the lowest index on ties), so
+/// both paths choose the same matches bit for bit.
+fn best_of_candidates(norms: &LogNormalizers, candidates: &Candidates) -> (Vec<u32>, Vec<u32>) {
+    let k = candidates.k;
+    let half_row: Vec<f32> = norms.lse_row.iter().map(|&v| (0.5 * v) as f32).collect();
+    let half_col: Vec<f32> = norms.lse_col.iter().map(|&v| (0.5 * v) as f32).collect();
+    let best = |vals: &[f32], idxs: &[u32], half: &[f32]| {
+        let mut best = (f32::NEG_INFINITY, u32::MAX);
+        for (&v, &idx) in vals.iter().zip(idxs).filter(|(_, &idx)| idx != u32::MAX) {
+            let x = v - half[idx as usize];
+            if x > best.0 || (x == best.0 && idx < best.1) {
+                best = (x, idx);
+            }
+        }
+        best.1
+    };
+    let lines = |vals: &[f32], idxs: &[u32], half: &[f32]| -> Vec<u32> {
+        vals.par_chunks(k)
+            .zip(idxs.par_chunks(k))
+            .map(|(v, i)| best(v, i, half))
+            .collect()
+    };
+    (
+        lines(&candidates.row_val, &candidates.row_idx, &half_col),
+        lines(&candidates.col_val, &candidates.col_idx, &half_row),
+    )
+}
+
+/// The mutual pairs of the row and column bests with `P ≥ θc`, sorted by row.
+fn mutual_matches(
+    a: &Prepared,
+    b: &Prepared,
+    dim: usize,
+    norms: &LogNormalizers,
+    row_best: &[u32],
+    col_best: &[u32],
+    options: &CoarseOptions,
+) -> Vec<CoarseMatch> {
     let mut matches = Vec::new();
     for (i, &j) in row_best.iter().enumerate() {
+        if j == u32::MAX {
+            continue;
+        }
         let j = j as usize;
         if col_best[j] as usize != i {
             continue;
         }
-        let s: f64 = a.data[i * dim..(i + 1) * dim]
-            .iter()
-            .zip(&b.data[j * dim..(j + 1) * dim])
-            .map(|(&x, &y)| f64::from(x) * f64::from(y))
-            .sum();
+        let s = similarity_f64(a, b, dim, i, j);
         let log_p = 2.0 * s - norms.lse_row[i] - norms.lse_col[j];
         // P ≤ 1 in exact arithmetic; rounding may put it a few ulps above.
         let p = log_p.exp().min(1.0);
@@ -295,7 +402,35 @@ pub fn match_coarse(
             });
         }
     }
-    Ok(matches)
+    matches
+}
+
+/// The `k` largest similarities of every row and every column (values descending, the
+/// lower index first among equals; unfilled slots `−∞` / `u32::MAX`), flat `lines × k`.
+struct Candidates {
+    k: usize,
+    row_val: Vec<f32>,
+    row_idx: Vec<u32>,
+    col_val: Vec<f32>,
+    col_idx: Vec<u32>,
+}
+
+/// Inserts `(v, idx)` into the descending list `vals`/`idxs` when it beats the last
+/// entry; strict comparisons keep the earlier (lower) index ahead among equal values.
+#[inline]
+fn insert_candidate(vals: &mut [f32], idxs: &mut [u32], v: f32, idx: u32) {
+    let k = vals.len();
+    if !(v > vals[k - 1]) {
+        return;
+    }
+    let mut p = k - 1;
+    while p > 0 && v > vals[p - 1] {
+        vals[p] = vals[p - 1];
+        idxs[p] = idxs[p - 1];
+        p -= 1;
+    }
+    vals[p] = v;
+    idxs[p] = idx;
 }
 
 /// Row blocks: a fixed partition of A's rows that depends on N only, so that the order
@@ -372,10 +507,18 @@ impl Lse {
     }
 }
 
-fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize) -> LogNormalizers {
+/// Pass 1: the row and column log-sum-exp, and with `k > 0` the `k` candidates of
+/// every row and column.
+fn pass_normalizers(
+    a: &Prepared,
+    b: &Prepared,
+    dim: usize,
+    k: usize,
+) -> (LogNormalizers, Option<Candidates>) {
     let (n, m) = (a.rows, b.rows);
     let blocks = row_blocks(n);
-    let results: Vec<(Vec<f64>, Vec<Lse>)> = blocks
+    type BlockOut = (Vec<f64>, Vec<Lse>, Option<Candidates>);
+    let results: Vec<BlockOut> = blocks
         .par_iter()
         .map(|&(r0, r1)| {
             let mut tile = vec![0.0f32; TILE_ROWS * TILE_COLS];
@@ -385,6 +528,14 @@ fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize) -> LogNormalizers {
             let mut t_col_sum = vec![0.0f32; TILE_COLS];
             let mut col = vec![Lse::EMPTY; m];
             let mut lse_rows = Vec::with_capacity(r1 - r0);
+            let mut cand = (k > 0).then(|| Candidates {
+                k,
+                row_val: vec![f32::NEG_INFINITY; (r1 - r0) * k],
+                row_idx: vec![u32::MAX; (r1 - r0) * k],
+                col_val: vec![f32::NEG_INFINITY; m * k],
+                col_idx: vec![u32::MAX; m * k],
+            });
+            let mut col_last = vec![f32::NEG_INFINITY; if k > 0 { m } else { 0 }];
             let mut rt = r0;
             while rt < r1 {
                 let tr = TILE_ROWS.min(r1 - rt);
@@ -395,6 +546,22 @@ fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize) -> LogNormalizers {
                     let tc = TILE_COLS.min(m - ct);
                     let s = &mut tile[..tr * tc];
                     gemm_tile(a_rows, &b.data[ct * dim..(ct + tc) * dim], dim, s);
+                    if let Some(c) = cand.as_mut() {
+                        let rows = (rt - r0) * k..(rt - r0 + tr) * k;
+                        kernels::tile_candidates(
+                            s,
+                            tr,
+                            tc,
+                            rt as u32,
+                            ct as u32,
+                            k,
+                            &mut c.row_val[rows.clone()],
+                            &mut c.row_idx[rows],
+                            &mut c.col_val[ct * k..(ct + tc) * k],
+                            &mut c.col_idx[ct * k..(ct + tc) * k],
+                            &mut col_last[ct..ct + tc],
+                        );
+                    }
                     kernels::tile_stats(
                         s,
                         tr,
@@ -415,21 +582,51 @@ fn pass_normalizers(a: &Prepared, b: &Prepared, dim: usize) -> LogNormalizers {
                 lse_rows.extend(row.iter().map(Lse::value));
                 rt += tr;
             }
-            (lse_rows, col)
+            (lse_rows, col, cand)
         })
         .collect();
     let mut lse_row = Vec::with_capacity(n);
     let mut col = vec![Lse::EMPTY; m];
-    for (rows, cols) in &results {
+    let mut merged = (k > 0).then(|| Candidates {
+        k,
+        row_val: Vec::with_capacity(n * k),
+        row_idx: Vec::with_capacity(n * k),
+        col_val: vec![f32::NEG_INFINITY; m * k],
+        col_idx: vec![u32::MAX; m * k],
+    });
+    // Blocks in increasing row order: candidates of a later block enter a column's
+    // list only when strictly larger, so the lower row stays ahead among equals.
+    for (rows, cols, cand) in &results {
         lse_row.extend_from_slice(rows);
         for (acc, part) in col.iter_mut().zip(cols) {
             acc.merge(part.max, part.sum);
         }
+        if let (Some(all), Some(c)) = (merged.as_mut(), cand.as_ref()) {
+            all.row_val.extend_from_slice(&c.row_val);
+            all.row_idx.extend_from_slice(&c.row_idx);
+            for j in 0..m {
+                let (lo, hi) = (j * k, (j + 1) * k);
+                for p in lo..hi {
+                    if c.col_idx[p] == u32::MAX {
+                        break;
+                    }
+                    insert_candidate(
+                        &mut all.col_val[lo..hi],
+                        &mut all.col_idx[lo..hi],
+                        c.col_val[p],
+                        c.col_idx[p],
+                    );
+                }
+            }
+        }
     }
-    LogNormalizers {
-        lse_row,
-        lse_col: col.iter().map(Lse::value).collect(),
-    }
+    (
+        LogNormalizers {
+            lse_row,
+            lse_col: col.iter().map(Lse::value).collect(),
+        },
+        merged,
+    )
 }
 
 /// Pass 2: per row of A the column of the largest P, per column the row (lowest index
@@ -716,6 +913,64 @@ mod kernels {
         }
     }
 
+    /// Adds a tile's entries to the row lists (`tr × k`, the tile's rows) and the
+    /// column lists (`tc × k`, the tile's columns, `col_last` their last values). A
+    /// lane-wide comparison skips the runs of entries that beat neither their row's nor
+    /// their column's last candidate (nearly all, once the lists fill).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn tile_candidates_body<const FMA: bool>(
+        s: &[f32],
+        tr: usize,
+        tc: usize,
+        row0: u32,
+        col0: u32,
+        k: usize,
+        row_val: &mut [f32],
+        row_idx: &mut [u32],
+        col_val: &mut [f32],
+        col_idx: &mut [u32],
+        col_last: &mut [f32],
+    ) {
+        for r in 0..tr {
+            let row = &s[r * tc..(r + 1) * tc];
+            let rv = &mut row_val[r * k..(r + 1) * k];
+            let ri = &mut row_idx[r * k..(r + 1) * k];
+            let mut row_last = rv[k - 1];
+            let mut c0 = 0;
+            while c0 < tc {
+                let len = LANES.min(tc - c0);
+                let v = &row[c0..c0 + len];
+                // Bit l: entry c0 + l beats its row's or its column's last candidate.
+                let mut hits = 0u32;
+                if len == LANES {
+                    let cl = &col_last[c0..c0 + LANES];
+                    for l in 0..LANES {
+                        hits |= u32::from((v[l] > row_last) | (v[l] > cl[l])) << l;
+                    }
+                } else {
+                    hits = (1u32 << len) - 1;
+                }
+                while hits != 0 {
+                    let l = hits.trailing_zeros() as usize;
+                    hits &= hits - 1;
+                    let (x, c) = (v[l], c0 + l);
+                    if x > row_last {
+                        super::insert_candidate(rv, ri, x, col0 + c as u32);
+                        row_last = rv[k - 1];
+                    }
+                    if x > col_last[c] {
+                        let cv = &mut col_val[c * k..(c + 1) * k];
+                        let ci = &mut col_idx[c * k..(c + 1) * k];
+                        super::insert_candidate(cv, ci, x, row0 + r as u32);
+                        col_last[c] = cv[k - 1];
+                    }
+                }
+                c0 += len;
+            }
+        }
+    }
+
     macro_rules! dispatch {
         ($name:ident, $body:ident, ($($arg:ident: $ty:ty),*)) => {
             #[allow(clippy::too_many_arguments)]
@@ -752,6 +1007,12 @@ mod kernels {
     ));
 
     dispatch!(exp_slice, exp_slice_body, (xs: &[f32], out: &mut [f32]));
+
+    dispatch!(tile_candidates, tile_candidates_body, (
+        s: &[f32], tr: usize, tc: usize, row0: u32, col0: u32, k: usize,
+        row_val: &mut [f32], row_idx: &mut [u32], col_val: &mut [f32],
+        col_idx: &mut [u32], col_last: &mut [f32]
+    ));
 
     dispatch!(tile_argmax, tile_argmax_body, (
         s: &[f32], tr: usize, tc: usize, row0: u32, col0: u32, half_row: &[f32],
