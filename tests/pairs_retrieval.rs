@@ -1,4 +1,5 @@
-//! `--pairs retrieval:N`, unions of pair specs, and `spatial:N` from EXIF GPS.
+//! `--pairs retrieval:N`, unions of pair specs, and `spatial:N` from EXIF GPS and from
+//! the database's pose priors.
 //!
 //! The retrieval tests run the real XFeat weights on OpenCV's sample photographs
 //! (Debian package `opencv-doc`); the EXIF tests write their JPEGs here, the GPS block
@@ -12,7 +13,8 @@ use std::process::Command;
 use exif::{experimental::Writer, Field, In, Rational, Tag, Value};
 use support::texture::value_noise;
 use support::{opencv_images, weights};
-use tiepoint::colmap::database::Database;
+use tiepoint::colmap::database::{CameraRecord, Database, ImagePriors, ImageRecord};
+use tiepoint::colmap::CameraModel;
 use tiepoint::matcher::device::{self, Device};
 use tiepoint::matcher::exif::{read_jpeg_gps, GpsPosition};
 use tiepoint::matcher::features::{Extractor, ImageSource};
@@ -291,6 +293,11 @@ fn exif_gps_in_local_metres() {
 
 /// Runs `tiepoint match` on `images` into `db` with `pairs`.
 fn run_match(db: &Path, images: &Path, pairs: &str) -> std::process::Output {
+    run_match_with(db, images, pairs, &[])
+}
+
+/// [`run_match`] with `extra` arguments.
+fn run_match_with(db: &Path, images: &Path, pairs: &str, extra: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_tiepoint"))
         .arg("match")
         .arg("--database_path")
@@ -314,6 +321,7 @@ fn run_match(db: &Path, images: &Path, pairs: &str) -> std::process::Output {
             "none",
         ])
         .args(["--rotation", "none", "--scale", "none"])
+        .args(extra)
         .output()
         .unwrap()
 }
@@ -342,22 +350,131 @@ fn spatial_pairs_from_exif_gps_end_to_end() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("positions from EXIF GPS"), "{stderr}");
-    let database = Database::open_read_only(&db).unwrap();
-    let id = |n: &str| database.image_by_name(n).unwrap().unwrap().image_id;
-    let mut pairs: Vec<(u32, u32)> = database
-        .all_matches()
-        .unwrap()
-        .into_iter()
-        .map(|((a, b), _)| (a.min(b), a.max(b)))
-        .collect();
-    pairs.sort();
-    let mut expected = vec![(id("a.jpg"), id("b.jpg")), (id("c.jpg"), id("d.jpg"))];
-    expected.sort();
-    assert_eq!(pairs, expected);
+    assert_eq!(
+        matched_pairs(&db),
+        named(&[("a.jpg", "b.jpg"), ("c.jpg", "d.jpg")])
+    );
     // An image with neither a database position nor GPS stops the run, named.
     std::fs::write(images.join("e.jpg"), jpeg_with_gps(9, None)).unwrap();
     let out = run_match(&dir.path().join("db2.db"), &images, "spatial:1");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(stderr.contains("e.jpg has neither"), "{stderr}");
+}
+
+/// The pairs with matches in `db`, by name, each sorted and in name order.
+fn matched_pairs(db: &Path) -> Vec<(String, String)> {
+    let database = Database::open_read_only(db).unwrap();
+    let name = |id: u32| database.image(id).unwrap().unwrap().name;
+    let mut pairs: Vec<(String, String)> = database
+        .all_matches()
+        .unwrap()
+        .into_iter()
+        .map(|((a, b), _)| {
+            let (a, b) = (name(a), name(b));
+            if a < b {
+                (a, b)
+            } else {
+                (b, a)
+            }
+        })
+        .collect();
+    pairs.sort();
+    pairs
+}
+
+/// `pairs` as owned names.
+fn named(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
+    pairs
+        .iter()
+        .map(|(a, b)| (a.to_string(), b.to_string()))
+        .collect()
+}
+
+/// A COLMAP 3.8 database at `path` with one 96×72 camera and the images of `priors`
+/// with those pose prior positions (`prior_tx/ty/tz`), as COLMAP's feature extractor
+/// leaves it.
+fn database_with_priors(path: &Path, priors: &[(&str, [f64; 3])]) {
+    let mut db = Database::create(path).unwrap();
+    let mut w = db.writer(false).unwrap();
+    let camera_id = w
+        .add_camera(&CameraRecord {
+            camera_id: 0,
+            model: CameraModel::SimpleRadial,
+            width: 96,
+            height: 72,
+            params: vec![115.2, 48.0, 36.0, 0.0],
+            prior_focal_length: false,
+        })
+        .unwrap();
+    for (name, tvec) in priors {
+        w.add_image(&ImageRecord {
+            image_id: 0,
+            name: (*name).into(),
+            camera_id,
+            priors: Some(ImagePriors {
+                qvec: [f64::NAN; 4],
+                tvec: *tvec,
+            }),
+        })
+        .unwrap();
+    }
+    w.commit().unwrap();
+}
+
+#[test]
+fn spatial_pairs_from_database_gps_priors_end_to_end() {
+    if weights().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let images = dir.path().join("images");
+    std::fs::create_dir(&images).unwrap();
+    // Latitude, longitude, altitude as COLMAP's feature extractor stores EXIF GPS. At
+    // 47° N and 500 m up 0.001° of latitude is 111.18 m and 0.001° of longitude
+    // 76.06 m (the WGS84 radii plus the altitude, derived as exif_gps_in_local_metres
+    // does at 45°), so b is 98.9 m east of a, c 122.3 m north of a, d 91.3 m east of b. In metres: a → b, b → d, c → a, d → b; read as
+    // Cartesian the degrees put a nearer c (0.0011 against 0.0013).
+    let priors = [
+        ("a.jpg", [47.0, 8.5, 500.0]),
+        ("b.jpg", [47.0, 8.5013, 500.0]),
+        ("c.jpg", [47.0011, 8.5, 500.0]),
+        ("d.jpg", [47.0, 8.5025, 500.0]),
+    ];
+    for (seed, (name, _)) in priors.iter().enumerate() {
+        std::fs::write(images.join(name), jpeg_with_gps(4 * seed as u32, None)).unwrap();
+    }
+    let db = dir.path().join("gps.db");
+    database_with_priors(&db, &priors);
+    let out = run_match(&db, &images, "spatial:1");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("pose priors as WGS84"), "{stderr}");
+    assert_eq!(
+        matched_pairs(&db),
+        named(&[("a.jpg", "b.jpg"), ("a.jpg", "c.jpg"), ("b.jpg", "d.jpg")])
+    );
+    // --spatial_is_gps 0: the same numbers as Cartesian metres, as before.
+    let db = dir.path().join("cartesian.db");
+    database_with_priors(&db, &priors);
+    let out = run_match_with(&db, &images, "spatial:1", &["--spatial_is_gps", "0"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("as Cartesian metres"), "{stderr}");
+    assert_eq!(
+        matched_pairs(&db),
+        named(&[("a.jpg", "c.jpg"), ("b.jpg", "d.jpg")])
+    );
+    // A latitude out of range stops the run, naming the image and the option.
+    let mut bad = priors;
+    bad[2].1 = [147.0, 8.5, 500.0];
+    let db = dir.path().join("bad.db");
+    database_with_priors(&db, &bad);
+    let out = run_match(&db, &images, "spatial:1");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("c.jpg has latitude 147") && stderr.contains("--spatial_is_gps 0"),
+        "{stderr}"
+    );
 }

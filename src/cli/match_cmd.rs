@@ -102,17 +102,29 @@ pub struct MatchArgs {
     /// exhaustive, sequential:N, spatial:N, retrieval:N, database:OTHER.db, a file of
     /// `name1 name2` lines, or a union of these joined by `+` (retrieval:20+spatial:10).
     ///
-    /// spatial:N: the N nearest images by the database's pose prior positions (metres)
-    /// when every image has one, else by the JPEGs' EXIF GPS (metres east, north and up
-    /// of the first image). retrieval:N: the N most similar images by a global
-    /// descriptor of the XFeat features at the rotation search's scoring size under
-    /// eight 45° turns (a VLAD on a codebook fitted to the images themselves), so that
-    /// an image turned in the plane scores as its upright copy; its features are the
-    /// rotation search's, kept in the match store. It finds few aerial-ground pairs
-    /// (docs/decisions/191-retrieval-pairs.md): add spatial:N where there is GPS. A value that names an existing file is that
-    /// file even when it holds a `+`.
+    /// spatial:N: the N nearest images by position: each image's pose prior position
+    /// in the database, else its JPEG's EXIF GPS, in metres east, north and up of the
+    /// first image (see --spatial_is_gps). retrieval:N: the N most similar images by a
+    /// global descriptor of the XFeat features at the rotation search's scoring size
+    /// under eight 45° turns (a VLAD on a codebook fitted to the images themselves), so
+    /// that an image turned in the plane scores as its upright copy; its features are
+    /// the rotation search's, kept in the match store. It finds few aerial-ground pairs
+    /// (docs/decisions/191-retrieval-pairs.md): add spatial:N where there is GPS. A
+    /// value that names an existing file is that file even when it holds a `+`.
     #[arg(long = "pairs", default_value = "exhaustive")]
     pub pairs: String,
+    /// How spatial:N reads the database's pose prior positions (prior_tx, prior_ty,
+    /// prior_tz), as COLMAP's --SpatialMatching.is_gps: 1, WGS84 latitude and longitude
+    /// (degrees) and altitude (metres), as COLMAP's feature extractor writes EXIF GPS
+    /// (an image without one takes its EXIF GPS); 0, Cartesian metres, used when every
+    /// image has one, else every image's EXIF GPS, never a mix.
+    #[arg(
+        long = "spatial_is_gps",
+        visible_alias = "spatial-is-gps",
+        default_value_t = 1,
+        value_parser = clap::value_parser!(u8).range(0..=1)
+    )]
+    pub spatial_is_gps: u8,
     /// Longest side of the network input (never upscaled).
     #[arg(
         long = "max_image_size",
@@ -240,6 +252,7 @@ fn run_job(args: MatchArgs, sharding: Sharding) -> anyhow::Result<Outcome> {
         database_path: args.database_path,
         image_path: args.image_path,
         pairs,
+        spatial_is_gps: args.spatial_is_gps == 1,
         max_image_size: args.max_image_size,
         camera_model,
         single_camera: args.single_camera,

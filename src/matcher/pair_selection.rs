@@ -2,12 +2,16 @@
 //!
 //! - `exhaustive` (default): every unordered pair.
 //! - `sequential:N`: each image with the next N in name order (video frames).
-//! - `spatial:N`: each image with its N nearest neighbours by position: the pose
-//!   prior position (`prior_tx/ty/tz`) of the database's `images` row, taken as
-//!   Cartesian metres, when every image has one; else the EXIF GPS of the JPEGs
-//!   (`matcher::exif::read_jpeg_gps`) in metres east, north and up of the first image
-//!   with GPS ([`gps_to_enu`]), when every image has that. The two sources are never
-//!   mixed (their frames differ); an image with neither is an error naming it.
+//! - `spatial:N`: each image with its N nearest neighbours by position
+//!   ([`set_positions`]). By default the pose prior position (`prior_tx/ty/tz`) of the
+//!   database's `images` row is WGS84 latitude, longitude (degrees) and altitude
+//!   (metres), as COLMAP's feature extractor writes EXIF GPS there and its spatial
+//!   matcher reads it (`SpatialMatching.is_gps 1`); an image without one takes the
+//!   EXIF GPS of its JPEG (`matcher::exif::read_jpeg_gps`), and all are then in metres
+//!   east, north and up of the first image ([`gps_to_enu`]). With `is_gps` off
+//!   (`--spatial_is_gps 0`) priors are Cartesian metres, used when every image has one,
+//!   else every image's EXIF GPS; the two are then never mixed (their frames differ).
+//!   An image with neither is an error naming it.
 //! - `retrieval:N`: each image with its N most similar images by a global descriptor
 //!   of its XFeat features (`matcher::retrieval`), given by the caller as a
 //!   [`Retriever`].
@@ -102,10 +106,16 @@ pub enum PairsError {
         #[source]
         source: Box<DatabaseError>,
     },
-    #[error("spatial pairs need a position for every image, all from one source (pose prior positions in the database, else EXIF GPS of the JPEGs); {name} has neither a pose prior position nor EXIF GPS")]
+    #[error("spatial pairs need a position for every image (its pose prior position in the database, else its EXIF GPS); {name} has neither a pose prior position nor EXIF GPS")]
     NoPosition { name: String },
-    #[error("spatial pairs take every position from one source: {database} has a pose prior position in the database but no EXIF GPS, {exif} EXIF GPS but no database position")]
+    #[error("with --spatial_is_gps 0 spatial pairs take every position from one source (Cartesian pose priors and EXIF GPS are in different frames): {database} has a pose prior position in the database but no EXIF GPS, {exif} EXIF GPS but no database position")]
     MixedPositions { database: String, exif: String },
+    #[error("spatial pairs read the database's pose prior positions as WGS84 latitude and longitude in degrees and altitude in metres (COLMAP's SpatialMatching.is_gps 1): {name} has latitude {latitude} and longitude {longitude}, outside [-90, 90] and [-180, 180]; give --spatial_is_gps 0 if the priors are Cartesian metres")]
+    PriorNotGps {
+        name: String,
+        latitude: f64,
+        longitude: f64,
+    },
     #[error("--pairs retrieval:N needs the images' features, which this caller does not give")]
     NoRetriever,
 }
@@ -274,6 +284,100 @@ pub fn gps_to_enu(points: &[[f64; 3]]) -> Vec<[f64; 3]> {
             ]
         })
         .collect()
+}
+
+/// Sets the positions of `images` for `spatial:N` from `priors` (the database's pose
+/// prior positions, by image; a non-finite one counts as none) and `exif_gps` (the
+/// EXIF GPS of the image of that name as latitude, longitude in degrees and altitude
+/// in metres, asked only when needed); returns a line naming where they came from.
+///
+/// With `is_gps` (COLMAP's `SpatialMatching.is_gps`, on by default there and here) a
+/// prior is latitude, longitude, altitude and each image takes its prior, else its
+/// EXIF GPS, all in metres east, north and up of the first image: the two sources are
+/// one frame, so they mix. Without, priors are Cartesian metres and are used when every
+/// image has one, else every image's EXIF GPS, never a mix of both.
+pub fn set_positions(
+    images: &mut [PairImage],
+    priors: &[Option<[f64; 3]>],
+    is_gps: bool,
+    mut exif_gps: impl FnMut(&str) -> Option<[f64; 3]>,
+) -> Result<String, PairsError> {
+    let priors: Vec<Option<[f64; 3]>> = priors
+        .iter()
+        .map(|p| p.filter(|t| t.iter().all(|v| v.is_finite())))
+        .collect();
+    let origin = images.first().map_or("", |im| im.name.as_str()).to_owned();
+    let in_enu = |images: &mut [PairImage], gps: &[[f64; 3]], source: &str| {
+        for (im, p) in images.iter_mut().zip(gps_to_enu(gps)) {
+            im.position = Some(p);
+        }
+        format!("positions from {source}, in metres east, north and up of {origin}")
+    };
+    if is_gps {
+        // Both sources are WGS84 here, so they mix: each prior, else that image's EXIF GPS.
+        let mut gps = Vec::with_capacity(images.len());
+        let mut from_exif = 0;
+        for (im, prior) in images.iter().zip(&priors) {
+            // Latitude and longitude 0 is no prior: COLMAP's spatial matcher skips it too.
+            let prior = prior.filter(|p| p[0] != 0.0 || p[1] != 0.0);
+            let gps_of_image = match prior {
+                Some(p) => {
+                    let (latitude, longitude) = (p[0], p[1]);
+                    if !(-90.0..=90.0).contains(&latitude) || !(-180.0..=180.0).contains(&longitude)
+                    {
+                        return Err(PairsError::PriorNotGps {
+                            name: im.name.clone(),
+                            latitude,
+                            longitude,
+                        });
+                    }
+                    p
+                }
+                None => {
+                    from_exif += 1;
+                    exif_gps(&im.name).ok_or_else(|| PairsError::NoPosition {
+                        name: im.name.clone(),
+                    })?
+                }
+            };
+            gps.push(gps_of_image);
+        }
+        let source = match from_exif {
+            0 => "the database's pose priors as WGS84 latitude, longitude, altitude".to_owned(),
+            n if n == images.len() => "EXIF GPS".to_owned(),
+            n => format!(
+                "the database's pose priors as WGS84 latitude, longitude, altitude for {} images and EXIF GPS for {n}",
+                images.len() - n
+            ),
+        };
+        return Ok(in_enu(images, &gps, &source));
+    }
+    if let Some(all) = priors.iter().copied().collect::<Option<Vec<_>>>() {
+        for (im, p) in images.iter_mut().zip(all) {
+            im.position = Some(p);
+        }
+        return Ok("positions from the database's pose priors as Cartesian metres".to_owned());
+    }
+    let gps: Vec<Option<[f64; 3]>> = images.iter().map(|im| exif_gps(&im.name)).collect();
+    if let Some(all) = gps.iter().copied().collect::<Option<Vec<_>>>() {
+        return Ok(in_enu(images, &all, "EXIF GPS"));
+    }
+    let mut neither = images.iter().zip(priors.iter().zip(&gps));
+    if let Some((im, _)) = neither.find(|(_, (p, g))| p.is_none() && g.is_none()) {
+        return Err(PairsError::NoPosition {
+            name: im.name.clone(),
+        });
+    }
+    // Each image has one of the two, and some lack each.
+    let database = images.iter().zip(&gps).find(|(_, g)| g.is_none());
+    let exif = images.iter().zip(&priors).find(|(_, p)| p.is_none());
+    match (database, exif) {
+        (Some((a, _)), Some((b, _))) => Err(PairsError::MixedPositions {
+            database: a.name.clone(),
+            exif: b.name.clone(),
+        }),
+        _ => unreachable!("some image lacks a prior and some lacks EXIF GPS"),
+    }
 }
 
 fn index_by_name(images: &[PairImage]) -> HashMap<&str, usize> {
@@ -499,6 +603,127 @@ mod tests {
         assert!((p[0] - 6_378_137.0).abs() < 1e-6 && p[1].abs() < 1e-6 && p[2].abs() < 1e-6);
         let p = gps_to_ecef(90.0, 0.0, 0.0);
         assert!(p[0].abs() < 1e-6 && (p[2] - 6_356_752.314_245).abs() < 1e-3);
+    }
+
+    /// Four images 500 m up at 47° N, 8.5° E, laid out in metres east and north: 0 at
+    /// the origin, 1 at 100 m east, 2 at 120 m north, 3 at 190 m east. By hand, the
+    /// nearest of each: 0 → 1 (100 m against 120), 1 → 3 (90), 2 → 0 (120), 3 → 1.
+    const LAYOUT: [[f64; 2]; 4] = [[0.0, 0.0], [100.0, 0.0], [0.0, 120.0], [190.0, 0.0]];
+    const LAYOUT_PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 3)];
+
+    /// The layout as latitude, longitude, altitude, by the small-offset formula with
+    /// the WGS84 radii at 47° and 500 m up: dlat = dn / (M + h), dlon = de / ((N + h)
+    /// cos 47°), with M = a(1 − e²)/(1 − e² sin²φ)^1.5 and N = a/(1 − e² sin²φ)^0.5.
+    fn layout_as_gps() -> Vec<Option<[f64; 3]>> {
+        let (a, f) = (6_378_137.0_f64, 1.0 / 298.257_223_563);
+        let e2 = f * (2.0 - f);
+        let (lat0, lon0) = (47.0_f64, 8.5_f64);
+        let w = 1.0 - e2 * lat0.to_radians().sin().powi(2);
+        let h = 500.0;
+        let (m, n) = (a * (1.0 - e2) / w.powf(1.5) + h, a / w.sqrt() + h);
+        LAYOUT
+            .iter()
+            .map(|&[e, north]| {
+                Some([
+                    lat0 + (north / m).to_degrees(),
+                    lon0 + (e / (n * lat0.to_radians().cos())).to_degrees(),
+                    h,
+                ])
+            })
+            .collect()
+    }
+
+    fn no_exif(name: &str) -> Option<[f64; 3]> {
+        panic!("EXIF GPS of {name} asked for")
+    }
+
+    #[test]
+    fn gps_priors_pick_the_metric_nearest() {
+        let mut ims = images(&["a", "b", "c", "d"]);
+        let line = set_positions(&mut ims, &layout_as_gps(), true, no_exif).unwrap();
+        assert!(line.contains("WGS84") && line.contains("of a"), "{line}");
+        for (im, [e, n]) in ims.iter().zip(LAYOUT) {
+            let p = im.position.unwrap();
+            // Curvature puts the points a few millimetres off the tangent plane.
+            assert!(
+                (p[0] - e).abs() < 0.01 && (p[1] - n).abs() < 0.01 && p[2].abs() < 0.01,
+                "{} at {p:?}",
+                im.name
+            );
+        }
+        assert_eq!(spatial(&ims, 1).unwrap(), LAYOUT_PAIRS);
+    }
+
+    #[test]
+    fn cartesian_priors_are_taken_as_metres() {
+        // The same numbers as metres: a degree of latitude and of longitude count
+        // alike, so 0 → 2 (0.00108 against 0.00132) and 1 → 3, 2 → 0, 3 → 1.
+        let mut ims = images(&["a", "b", "c", "d"]);
+        let priors = layout_as_gps();
+        let line = set_positions(&mut ims, &priors, false, no_exif).unwrap();
+        assert!(line.contains("Cartesian"), "{line}");
+        for (im, p) in ims.iter().zip(&priors) {
+            assert_eq!(im.position, *p);
+        }
+        assert_eq!(spatial(&ims, 1).unwrap(), vec![(0, 2), (1, 3)]);
+        // Metres, latitude out of range as degrees: used as they are.
+        let priors = [
+            Some([0.0, 0.0, 0.0]),
+            Some([1.0, 500.0, 0.0]),
+            Some([300.0, 0.0, 0.0]),
+        ];
+        set_positions(&mut ims[..3], &priors, false, no_exif).unwrap();
+        assert_eq!(ims[2].position, Some([300.0, 0.0, 0.0]));
+        assert_eq!(spatial(&ims[..3], 1).unwrap(), vec![(0, 1), (0, 2)]);
+    }
+
+    #[test]
+    fn gps_priors_mix_with_exif_gps_and_cartesian_ones_do_not() {
+        // d has no prior; its EXIF GPS is its layout position.
+        let gps = layout_as_gps();
+        let mut priors = gps.clone();
+        priors[3] = None;
+        let exif = |name: &str| (name == "d").then(|| gps[3].unwrap());
+        let mut ims = images(&["a", "b", "c", "d"]);
+        let line = set_positions(&mut ims, &priors, true, exif).unwrap();
+        assert!(line.contains("for 3 images and EXIF GPS for 1"), "{line}");
+        assert!((ims[3].position.unwrap()[0] - 190.0).abs() < 0.01);
+        assert_eq!(spatial(&ims, 1).unwrap(), LAYOUT_PAIRS);
+        // As Cartesian priors, d's EXIF GPS is another frame: an error naming a of
+        // the database and d of EXIF.
+        let e = set_positions(&mut images(&["a", "b", "c", "d"]), &priors, false, exif)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("a has a pose prior") && e.contains("d EXIF GPS"),
+            "{e}"
+        );
+        // Latitude and longitude 0 is no prior (COLMAP's spatial matcher skips it too).
+        priors[3] = Some([0.0, 0.0, 0.0]);
+        set_positions(&mut ims, &priors, true, exif).unwrap();
+        assert!((ims[3].position.unwrap()[0] - 190.0).abs() < 0.01);
+        let e = set_positions(&mut ims, &priors, true, |_| None)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("d has neither"), "{e}");
+    }
+
+    #[test]
+    fn gps_priors_out_of_range_name_the_image() {
+        let mut priors = layout_as_gps();
+        priors[2] = Some([120.0, 8.5, 500.0]);
+        let e = set_positions(&mut images(&["a", "b", "c", "d"]), &priors, true, no_exif)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("c has latitude 120") && e.contains("--spatial_is_gps 0"),
+            "{e}"
+        );
+        priors[2] = Some([47.0, -180.5, 500.0]);
+        let e = set_positions(&mut images(&["a", "b", "c", "d"]), &priors, true, no_exif)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("c has latitude 47 and longitude -180.5"), "{e}");
     }
 
     #[test]

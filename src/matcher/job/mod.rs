@@ -53,7 +53,7 @@ use crate::matcher::network::{NetworkError, StateDict, WeightsError};
 use crate::matcher::options::{default_scoring_size, PipelineOptions, RotationMode, ScaleMode};
 use crate::matcher::pair::{match_pair, PairMatch};
 use crate::matcher::pair_selection::{
-    gps_to_enu, make_pairs, make_pairs_with, PairImage, PairList, PairSpec, PairsError,
+    make_pairs, make_pairs_with, set_positions, PairImage, PairList, PairSpec, PairsError,
 };
 use crate::matcher::retrieval::FeatureRetriever;
 use crate::matcher::shard::{ShardError, ShardSpec};
@@ -120,6 +120,9 @@ pub struct MatchJobOptions {
     pub image_path: PathBuf,
     /// Which pairs to match.
     pub pairs: PairSpec,
+    /// `spatial:N` reads the database's pose prior positions as WGS84 latitude,
+    /// longitude, altitude (COLMAP's `SpatialMatching.is_gps`), else as Cartesian metres.
+    pub spatial_is_gps: bool,
     /// Longest side of the network input (never upscaled), at least 32.
     pub max_image_size: u32,
     /// Camera model of cameras created.
@@ -629,20 +632,27 @@ fn make_pair_list(
     report: &mut MatchJobReport,
 ) -> Result<PairList, MatchJobError> {
     let spec = &options.pairs;
-    let mut pair_images = Vec::with_capacity(registered.len());
-    for r in registered {
-        let position = db
-            .image(r.image_id)?
-            .and_then(|im| im.priors)
-            .map(|p| p.tvec)
-            .filter(|t| t.iter().all(|v| v.is_finite()));
-        pair_images.push(PairImage {
+    let mut pair_images: Vec<PairImage> = registered
+        .iter()
+        .map(|r| PairImage {
             name: r.name.clone(),
-            position,
-        });
-    }
-    if spec.needs_positions() && pair_images.iter().any(|im| im.position.is_none()) {
-        exif_positions(&mut pair_images, &options.image_path)?;
+            position: None,
+        })
+        .collect();
+    if spec.needs_positions() {
+        let mut priors = Vec::with_capacity(registered.len());
+        for r in registered {
+            priors.push(
+                db.image(r.image_id)?
+                    .and_then(|im| im.priors)
+                    .map(|p| p.tvec),
+            );
+        }
+        let source = set_positions(&mut pair_images, &priors, options.spatial_is_gps, |name| {
+            crate::matcher::exif::gps_position(&options.image_path.join(name))
+                .map(|g| [g.latitude_deg, g.longitude_deg, g.altitude_m])
+        })?;
+        eprintln!("spatial: {source}");
     }
     let pair_list = if spec.needs_retrieval() {
         let sources = image_sources(registered, options);
@@ -657,48 +667,6 @@ fn make_pair_list(
         report.skip(notice.clone());
     }
     Ok(pair_list)
-}
-
-/// Replaces the positions of `images` (some without a database prior) by their EXIF
-/// GPS in metres east, north and up of the first image, when every image has GPS;
-/// else fails naming an image with neither, or, when each has one of the two, an
-/// image of each kind (the frames differ, so they are not mixed).
-fn exif_positions(images: &mut [PairImage], image_path: &Path) -> Result<(), PairsError> {
-    let gps: Vec<Option<[f64; 3]>> = images
-        .iter()
-        .map(|im| {
-            crate::matcher::exif::gps_position(&image_path.join(&im.name))
-                .map(|g| [g.latitude_deg, g.longitude_deg, g.altitude_m])
-        })
-        .collect();
-    if let Some(all) = gps.iter().copied().collect::<Option<Vec<_>>>() {
-        eprintln!(
-            "spatial: positions from EXIF GPS, in metres east, north and up of {}",
-            images[0].name
-        );
-        for (im, p) in images.iter_mut().zip(gps_to_enu(&all)) {
-            im.position = Some(p);
-        }
-        return Ok(());
-    }
-    let neither = images
-        .iter()
-        .zip(&gps)
-        .find(|(im, g)| im.position.is_none() && g.is_none());
-    if let Some((im, _)) = neither {
-        return Err(PairsError::NoPosition {
-            name: im.name.clone(),
-        });
-    }
-    let db_only = images.iter().zip(&gps).find(|(_, g)| g.is_none());
-    let exif_only = images.iter().find(|im| im.position.is_none());
-    match (db_only, exif_only) {
-        (Some((a, _)), Some(b)) => Err(PairsError::MixedPositions {
-            database: a.name.clone(),
-            exif: b.name.clone(),
-        }),
-        _ => Ok(()),
-    }
 }
 
 /// The settings a stored pair depends on.
