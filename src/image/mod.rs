@@ -93,7 +93,8 @@ impl GrayImage {
             return None;
         }
         // Truncation is the floor of a non-negative value, inline where `floor` is a
-        // libm call on baseline x86-64 (the patch matcher's hottest line).
+        // libm call on baseline x86-64 (the patch matcher's hottest line); the bound
+        // is written so a saturated cast cannot wrap.
         let (c, r) = (xa as usize, ya as usize);
         if c >= self.width.saturating_sub(1) || r >= self.height.saturating_sub(1) {
             return None;

@@ -579,3 +579,182 @@ fn correlation(template_norm: &[f64], window: &[f64]) -> f64 {
     }
     sxt / (sxx * n).sqrt()
 }
+
+#[cfg(test)]
+mod reference;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic generator in [0, 1).
+    fn lcg(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64) / ((1u64 << 53) as f64)
+        }
+    }
+
+    /// Smooth texture (a few dozen random waves) plus per-pixel noise, 8 bits; `warp`
+    /// maps a pixel centre to the texture's coordinates.
+    fn image(
+        width: usize,
+        height: usize,
+        seed: u64,
+        warp: &dyn Fn(f64, f64) -> (f64, f64),
+    ) -> GrayImage {
+        let mut rnd = lcg(seed);
+        let waves: Vec<[f64; 4]> = (0..40)
+            .map(|_| {
+                [
+                    rnd() * 0.6 - 0.3,
+                    rnd() * 0.6 - 0.3,
+                    rnd() * 6.3,
+                    10.0 + 20.0 * rnd(),
+                ]
+            })
+            .collect();
+        let mut noise = lcg(seed + 1);
+        let mut data = Vec::with_capacity(width * height);
+        for r in 0..height {
+            for c in 0..width {
+                let (x, y) = warp(c as f64 + 0.5, r as f64 + 0.5);
+                let v: f64 = waves
+                    .iter()
+                    .map(|w| w[3] * (w[0] * x + w[1] * y + w[2]).sin())
+                    .sum();
+                data.push((128.0 + v * 0.5 + 6.0 * noise()).clamp(0.0, 255.0).round() as u8);
+            }
+        }
+        GrayImage {
+            width,
+            height,
+            data,
+        }
+    }
+
+    #[test]
+    fn sampling_is_the_reference_bit_for_bit() {
+        let img = image(61, 47, 3, &|x, y| (x, y));
+        let mut rnd = lcg(11);
+        for k in 0..200_000 {
+            // Mostly inside, some across every border, and integer and half-pixel
+            // coordinates where the floor is decided exactly.
+            let (x, y) = match k % 3 {
+                0 => (rnd() * 70.0 - 4.0, rnd() * 56.0 - 4.0),
+                1 => (
+                    (rnd() * 140.0).round() / 2.0 - 3.0,
+                    (rnd() * 110.0).round() / 2.0 - 3.0,
+                ),
+                _ => (rnd() * 61.0, rnd() * 47.0),
+            };
+            let old = reference::sample(&img, x, y);
+            assert_eq!(
+                img.sample(x, y).map(f64::to_bits),
+                old.map(f64::to_bits),
+                "({x}, {y})"
+            );
+            if img.inside(x, x, y, y) {
+                assert_eq!(
+                    Some(img.sample_inside(x, y).to_bits()),
+                    old.map(f64::to_bits)
+                );
+            }
+        }
+        for v in [f64::NAN, -f64::INFINITY, -0.0, 0.5, 60.5, 60.4999, 1e15] {
+            assert_eq!(img.sample(v, 3.0), reference::sample(&img, v, 3.0), "{v}");
+            assert_eq!(img.sample(3.0, v), reference::sample(&img, 3.0, v), "{v}");
+        }
+        // From 2^64 up the old read overflowed `c + 1` (a wrapped, in-image read in
+        // release builds); now it is outside.
+        for v in [f64::INFINITY, 1e300] {
+            assert_eq!(img.sample(v, 3.0), None);
+            assert_eq!(img.sample(3.0, v), None);
+        }
+    }
+
+    type Refine = fn(
+        &GrayImage,
+        Vector2<f64>,
+        &GrayImage,
+        Vector2<f64>,
+        &Matrix2<f64>,
+        &PatchMatchOptions,
+    ) -> PatchOutcome;
+
+    /// The faster matcher against the old one on generated pairs (a target under
+    /// random affine maps, scales up to 2 for the sub-sampled template, points up to
+    /// the image border): every outcome, and every moved point, the same bits.
+    #[test]
+    fn refine_observation_is_the_reference_bit_for_bit() {
+        let (w, h) = (180usize, 140usize);
+        let reference_image = image(w, h, 5, &|x, y| (x, y));
+        let mut rnd = lcg(23);
+        let mut outcomes = std::collections::BTreeMap::new();
+        for case in 0..6 {
+            let angle = (rnd() - 0.5) * 0.6;
+            let scale = [1.0, 0.9, 1.15, 1.5, 2.0, 0.7][case];
+            let shear = (rnd() - 0.5) * 0.2;
+            // target = M reference + t, so ref_from_target = M⁻¹.
+            let m = Matrix2::new(angle.cos(), -angle.sin(), angle.sin(), angle.cos())
+                * Matrix2::new(scale, shear, 0.0, scale);
+            let t = Vector2::new(rnd() * 10.0 - 5.0, rnd() * 10.0 - 5.0);
+            let minv = m.try_inverse().expect("invertible");
+            let target_image = image(w, h, 5, &|x, y| {
+                let p = minv * (Vector2::new(x, y) - t);
+                (p.x, p.y)
+            });
+            for (half_window, radius) in [(8, 5), (7, 5), (8, 8), (5, 2)] {
+                let options = PatchMatchOptions {
+                    half_window,
+                    search_radius_px: radius,
+                    max_move_px: 2.5 * radius as f64,
+                    min_correlation: 0.8,
+                    ..PatchMatchOptions::default()
+                };
+                for _ in 0..150 {
+                    let reference_xy = Vector2::new(rnd() * w as f64, rnd() * h as f64);
+                    let noise = Vector2::new(rnd() * 6.0 - 3.0, rnd() * 6.0 - 3.0);
+                    let target_xy = m * reference_xy + t + noise;
+                    let [new, old] = [refine_observation, reference::refine_observation].map(
+                        |refine: Refine| {
+                            refine(
+                                &reference_image,
+                                reference_xy,
+                                &target_image,
+                                target_xy,
+                                &minv,
+                                &options,
+                            )
+                        },
+                    );
+                    let bits = |o: PatchOutcome| match o {
+                        PatchOutcome::Moved(p) => {
+                            format!("moved {:x} {:x}", p[0].to_bits(), p[1].to_bits())
+                        }
+                        other => format!("{other:?}"),
+                    };
+                    assert_eq!(
+                        bits(new),
+                        bits(old),
+                        "{reference_xy:?} -> {target_xy:?}, {options:?}"
+                    );
+                    let name = format!("{old:?}");
+                    *outcomes
+                        .entry(name.split('(').next().unwrap_or("").to_string())
+                        .or_insert(0) += 1;
+                }
+            }
+        }
+        // The comparison covered moved points, the border and the rejections.
+        for kind in ["Moved", "OutsideImage", "PeakOnSearchBorder"] {
+            assert!(
+                outcomes.get(kind).copied().unwrap_or(0) >= 20,
+                "{outcomes:?}"
+            );
+        }
+    }
+}
