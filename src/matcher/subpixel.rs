@@ -30,8 +30,8 @@
 //!   image keeps its decoded point (counted in [`SubpixelStats`]).
 //!
 //! The stage lets more matches pass the 1.0-px fundamental-matrix RANSAC and raises
-//! pair pose AUC, at about 0.7 s per pair at 1440 px on the shared 2-core machine
-//! (Herz-Jesus-P8; see "Cost" in docs/decisions/201-subpixel-stage.md).
+//! pair pose AUC, at about 0.4 s per pair at 1440 px on 2 cores (Herz-Jesus-P8; see
+//! "Cost" in docs/decisions/201-subpixel-stage.md).
 use nalgebra::{Matrix2, Vector2};
 use rayon::prelude::*;
 use serde::Serialize;
