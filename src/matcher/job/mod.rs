@@ -743,6 +743,11 @@ impl<'a> PairMatcher<'a> {
     }
 }
 
+/// Budget of the sub-pixel stage's cache of full-resolution grey images (one byte
+/// per pixel): 256 MiB holds 40 images of 3072x2048 (a small set whole, so each is
+/// decoded once) or 10 of 6000x4000, against the gigabyte the feature maps may hold.
+pub const FULL_RES_CACHE_BYTES: usize = 256 << 20;
+
 impl PairMatcher<'_> {
     /// Every pair's matches (stored or computed now), in the order of `pairs`; the
     /// pairs of an image that fails are skipped and the image named.
@@ -753,8 +758,10 @@ impl PairMatcher<'_> {
         report: &mut MatchJobReport,
     ) -> Result<Vec<PairMatches>, MatchJobError> {
         let settings = pair_settings(&self.options, self.subpixel.as_ref());
-        // Decoded full-resolution images for the sub-pixel stage, a few at a time.
-        let mut full_res: Lru<usize, Arc<GrayImage>> = Lru::with_capacity(6);
+        // Decoded full-resolution images for the sub-pixel stage, by bytes (see
+        // FULL_RES_CACHE_BYTES): pair orders revisit images, and a decode costs more
+        // than the stage's own work on a pair.
+        let mut full_res: Lru<usize, Arc<GrayImage>> = Lru::with_budget(FULL_RES_CACHE_BYTES);
         let mut totals = SubpixelTotals::default();
         let progress = Progress::new("match", "pairs", pairs.len() as u64);
         let times = self.extractor.stage_times();
@@ -920,7 +927,7 @@ impl PairMatcher<'_> {
         let mut full = |index: usize| {
             full_res.get_or_try_insert(
                 index,
-                |_| 1,
+                |image: &Arc<GrayImage>| image.data.len(),
                 || Ok(Arc::new(to_gray8(&self.extractor.decode(index)?))),
             )
         };
