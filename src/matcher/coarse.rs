@@ -290,11 +290,39 @@ pub fn match_coarse(
     dim: usize,
     options: &CoarseOptions,
 ) -> Result<Vec<CoarseMatch>, CoarseError> {
+    match_with(
+        desc_a,
+        desc_b,
+        dim,
+        options,
+        candidates_per_line(options.threshold),
+    )
+}
+
+/// [`match_coarse`] always with the second pass (the matcher before the candidates),
+/// for tests and the benchmark to compare against.
+pub fn match_coarse_two_pass(
+    desc_a: &[f32],
+    desc_b: &[f32],
+    dim: usize,
+    options: &CoarseOptions,
+) -> Result<Vec<CoarseMatch>, CoarseError> {
+    match_with(desc_a, desc_b, dim, options, None)
+}
+
+/// The matcher with `k` candidates per line in one pass, or the second pass (`None`).
+fn match_with(
+    desc_a: &[f32],
+    desc_b: &[f32],
+    dim: usize,
+    options: &CoarseOptions,
+    k: Option<usize>,
+) -> Result<Vec<CoarseMatch>, CoarseError> {
     let (a, b) = prepare_pair(desc_a, desc_b, dim, options)?;
     if a.rows == 0 || b.rows == 0 {
         return Ok(Vec::new());
     }
-    let (norms, row_best, col_best) = match candidates_per_line(options.threshold) {
+    let (norms, row_best, col_best) = match k {
         Some(k) => {
             let (norms, candidates) = pass_normalizers(&a, &b, dim, k);
             let candidates = candidates.expect("k > 0 keeps candidates");
@@ -308,28 +336,17 @@ pub fn match_coarse(
     ))
 }
 
-/// [`match_coarse`] always with the second pass (the matcher before the candidates),
-/// for tests and the benchmark to compare against.
-pub fn match_coarse_two_pass(
-    desc_a: &[f32],
-    desc_b: &[f32],
-    dim: usize,
-    options: &CoarseOptions,
-) -> Result<Vec<CoarseMatch>, CoarseError> {
-    let (a, b) = prepare_pair(desc_a, desc_b, dim, options)?;
-    if a.rows == 0 || b.rows == 0 {
-        return Ok(Vec::new());
-    }
-    let (norms, row_best, col_best) = two_pass_argmax(&a, &b, dim);
-    Ok(mutual_matches(
-        &a, &b, dim, &norms, &row_best, &col_best, options,
-    ))
-}
-
 fn two_pass_argmax(a: &Prepared, b: &Prepared, dim: usize) -> (LogNormalizers, Vec<u32>, Vec<u32>) {
     let (norms, _) = pass_normalizers(a, b, dim, 0);
     let (row_best, col_best) = pass_argmax(a, b, dim, &norms);
     (norms, row_best, col_best)
+}
+
+/// Half of every row's and every column's log-sum-exp in f32: what both ways of finding
+/// the argmax subtract, one rounding for both so that they agree bit for bit.
+fn half_normalizers(norms: &LogNormalizers) -> (Vec<f32>, Vec<f32>) {
+    let half = |v: &[f64]| v.iter().map(|&x| (0.5 * x) as f32).collect();
+    (half(&norms.lse_row), half(&norms.lse_col))
 }
 
 /// `S(i, j)` in f64 from the prepared (scaled) descriptors.
@@ -347,8 +364,7 @@ fn similarity_f64(a: &Prepared, b: &Prepared, dim: usize, i: usize, j: usize) ->
 /// both paths choose the same matches bit for bit.
 fn best_of_candidates(norms: &LogNormalizers, candidates: &Candidates) -> (Vec<u32>, Vec<u32>) {
     let k = candidates.k;
-    let half_row: Vec<f32> = norms.lse_row.iter().map(|&v| (0.5 * v) as f32).collect();
-    let half_col: Vec<f32> = norms.lse_col.iter().map(|&v| (0.5 * v) as f32).collect();
+    let (half_row, half_col) = half_normalizers(norms);
     let best = |vals: &[f32], idxs: &[u32], half: &[f32]| {
         let mut best = (f32::NEG_INFINITY, u32::MAX);
         for (&v, &idx) in vals.iter().zip(idxs).filter(|(_, &idx)| idx != u32::MAX) {
@@ -638,8 +654,7 @@ fn pass_argmax(
     norms: &LogNormalizers,
 ) -> (Vec<u32>, Vec<u32>) {
     let (n, m) = (a.rows, b.rows);
-    let half_row: Vec<f32> = norms.lse_row.iter().map(|&v| (0.5 * v) as f32).collect();
-    let half_col: Vec<f32> = norms.lse_col.iter().map(|&v| (0.5 * v) as f32).collect();
+    let (half_row, half_col) = half_normalizers(norms);
     let blocks = row_blocks(n);
     let results: Vec<(Vec<u32>, Vec<f32>, Vec<u32>)> = blocks
         .par_iter()
