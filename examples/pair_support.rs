@@ -8,11 +8,14 @@ use nalgebra::Vector2;
 use std::collections::BTreeMap;
 use tiepoint::colmap::database::{image_ids_to_pair_id, Database};
 use tiepoint::geometry::two_view::{estimate_fundamental_ransac, EpipolarDistance, RansacOptions};
+use tiepoint::geometry::verify::VerifyOptions;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let db = Database::open_read_only(&args[1])?;
     let thr: f64 = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(1.0);
+    // The verification's sampling settings, so n1 is the verified pairs' support.
+    let verify = VerifyOptions::default();
     let images = db.images()?;
     let names: BTreeMap<u32, String> = images
         .iter()
@@ -31,9 +34,9 @@ fn main() -> anyhow::Result<()> {
         let x2: Vec<_> = m.iter().map(|q| xy(b, q[1])).collect();
         let opts = RansacOptions {
             max_error: thr,
-            confidence: 0.9999,
-            max_iterations: 10_000,
-            seed: image_ids_to_pair_id(a, b),
+            confidence: verify.confidence,
+            max_iterations: verify.max_iterations,
+            seed: verify.seed ^ image_ids_to_pair_id(a, b),
         };
         let run = |x1: &[Vector2<f64>], x2: &[Vector2<f64>]| {
             estimate_fundamental_ransac(x1, x2, &opts, EpipolarDistance::Sampson).unwrap()
