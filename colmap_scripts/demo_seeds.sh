@@ -135,20 +135,10 @@ run_seed() {
     fi
 }
 
-# `tiepoint eval model --format json` of the largest model in $1 (a model folder or
-# a mapper output folder) against $2, into $3; an empty file when there is no model
-# or it cannot be evaluated.
+# colmap_scripts/evaluate_model.sh: the largest model in $1 against $2, JSON into $3
+# (empty when there is no model).
 evaluate() {
-    local models=$1 gt=$2 out=$3 model
-    : >"$out"
-    if [[ -f $models/cameras.bin || -f $models/cameras.txt ]]; then
-        model=$models
-    elif ! model=$(TIEPOINT_BIN=$tiepoint_bin bash "$script_dir/largest_model.sh" "$models" 2>/dev/null); then
-        return 0
-    fi
-    # Exit 1 names model images without ground truth: the numbers are still right.
-    "$tiepoint_bin" eval model --input_path "$model" --gt_path "$gt" --format json \
-        >"$out" 2>/dev/null || [[ $? -eq 1 ]] || : >"$out"
+    TIEPOINT_BIN=$tiepoint_bin bash "$script_dir/evaluate_model.sh" "$@"
 }
 
 failed=0

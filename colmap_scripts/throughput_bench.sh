@@ -179,26 +179,20 @@ ALLOW_FAIL=1 timed tiepoint.pipeline "$workspace/tiepoint.log" env TIEPOINT_BIN=
 store_mib=$(du -sm "$tp_ws/database.db.tiepoint" 2>/dev/null | cut -f1 || echo 0)
 
 # --- 5. evaluation ----------------------------------------------------------------
+# colmap_scripts/evaluate_model.sh: the largest model in $1 against $2, JSON into $3
+# (empty when there is no model).
 evaluate() {
-    local models=$1 out=$2 model
-    : >"$out"
-    if [[ -f $models/cameras.bin || -f $models/cameras.txt ]]; then
-        model=$models
-    elif ! model=$(TIEPOINT_BIN=$tiepoint_bin bash "$script_dir/largest_model.sh" "$models" 2>/dev/null); then
-        return 0
-    fi
-    # Exit 1 names model images without ground truth: the numbers are still right.
-    "$tiepoint_bin" eval model --input_path "$model" --gt_path "$gt" --format json \
-        >"$out" 2>/dev/null || [[ $? -eq 1 ]] || : >"$out"
+    TIEPOINT_BIN=$tiepoint_bin bash "$script_dir/evaluate_model.sh" "$@"
 }
+
 methods=()
 if ((run_sift)); then
     methods+=(sift_exhaustive)
     [[ -n $vocab_tree ]] && methods+=(sift_vocab_tree)
-    for m in "${methods[@]}"; do evaluate "$workspace/$m/sparse" "$results/$m.json"; done
+    for m in "${methods[@]}"; do evaluate "$workspace/$m/sparse" "$gt" "$results/$m.json"; done
 fi
-evaluate "$tp_ws/refined" "$results/tiepoint.json"
-[[ -s $results/tiepoint.json ]] || evaluate "$tp_ws/sparse" "$results/tiepoint.json"
+evaluate "$tp_ws/refined" "$gt" "$results/tiepoint.json"
+[[ -s $results/tiepoint.json ]] || evaluate "$tp_ws/sparse" "$gt" "$results/tiepoint.json"
 methods+=(tiepoint)
 
 # pipeline.sh prints its steps' times ("time match:  25.4 s").
