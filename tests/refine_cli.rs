@@ -232,3 +232,94 @@ fn images_of_another_size_are_refused_before_track_refinement() {
         "reading the size of image",
     );
 }
+
+/// Turns image `id` of `rec` by `degrees` about its camera's x axis through its centre.
+fn turn_image(rec: &mut tiepoint::colmap::Reconstruction, id: u32, degrees: f64) {
+    let image = rec.images.get_mut(&id).unwrap();
+    let pose = image.cam_from_world();
+    let centre = pose.camera_center_in_world();
+    let rotation =
+        nalgebra::UnitQuaternion::from_scaled_axis(nalgebra::Vector3::x() * degrees.to_radians())
+            * pose.rotation;
+    let t = -(rotation * centre);
+    let q = rotation.quaternion();
+    image.qvec = [q.w, q.i, q.j, q.k];
+    image.tvec = [t.x, t.y, t.z];
+}
+
+#[test]
+fn an_image_its_verified_pairs_contradict_is_removed_and_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = small_scene(22, 8);
+    let (db, images, sparse) = inputs(tmp.path(), &scene, &scene);
+    // One image posed 8 degrees off, as from pairs on repeated structure.
+    let mut model = read_model(&sparse).unwrap();
+    let wrong = *model.images.keys().nth(3).unwrap();
+    let wrong_name = model.images[&wrong].name.clone();
+    turn_image(&mut model, wrong, 8.0);
+    let turned = tmp.path().join("turned");
+    tiepoint::colmap::model::write_model(
+        &model,
+        &turned,
+        tiepoint::colmap::model::ModelFormat::Binary,
+        false,
+    )
+    .unwrap();
+    let output = tmp.path().join("refined");
+    let stats = tmp.path().join("stats.json");
+    let out = refine_cmd(&db, &images, &turned, &output)
+        .args(["--track_refinement", "none"])
+        .arg("--stats_path")
+        .arg(&stats)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains(&format!("image check: removed {wrong_name}:")),
+        "{stderr}"
+    );
+    let refined = read_model(&output).unwrap();
+    let mut expected: Vec<u32> = model
+        .images
+        .keys()
+        .copied()
+        .filter(|&i| i != wrong)
+        .collect();
+    expected.sort();
+    assert_eq!(
+        refined.images.keys().copied().collect::<Vec<_>>(),
+        expected,
+        "{stderr}"
+    );
+    for point in refined.points3d.values() {
+        assert!(point.track.iter().all(|t| t.image_id != wrong));
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    let removed = json["removed_images"].as_array().unwrap();
+    assert_eq!(removed.len(), 1);
+    assert_eq!(removed[0]["name"], wrong_name.as_str());
+    assert_eq!(removed[0]["agreeing_pairs"], 0);
+
+    // --image_check 0 keeps every image.
+    let kept = tmp.path().join("kept");
+    let out = refine_cmd(&db, &images, &turned, &kept)
+        .args(["--track_refinement", "none", "--image_check", "0"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(read_model(&kept).unwrap().images.len(), model.images.len());
+
+    // A distance that is not a positive number of pixels is refused, nothing written.
+    let bad = tmp.path().join("bad");
+    assert_refused(
+        refine_cmd(&db, &images, &turned, &bad).args(["--image_check_max_error", "0"]),
+        &bad,
+        "--image_check_max_error 0: must be a positive number of pixels",
+    );
+}

@@ -43,6 +43,13 @@ pub enum LossArg {
 /// round's threshold, re-triangulate and merge tracks, bundle adjustment again.
 #[derive(Debug, clap::Args)]
 #[command(after_help = "\
+Image check (--image_check 1, the default) first judges every verified pair of two
+registered images on the model's relative pose: it agrees when the median symmetric
+epipolar distance of its verified matches is at most --image_check_max_error (4 px).
+An image with more contradicting than agreeing pairs, holding more verified matches
+too, was posed from wrong pairs (repeated structure) and is removed with its observations,
+one image at a time, the most contradicted first; each is named on stderr and in
+--stats_path (key \"removed_images\"). Fewer than two images left is an error.
 Track refinement (--track_refinement patch) first moves every track's observations to
 sub-pixel agreement with a reference view by patch matching in the full-resolution
 images of --image_path (before round 1, or before every round with
@@ -148,6 +155,23 @@ pub struct RefineArgs {
         default_value_t = 16
     )]
     pub patch_cached_images: usize,
+    /// Remove the images whose pose the model's verified pairs contradict, before the
+    /// rounds (1, the default) or keep every image (0).
+    #[arg(
+        long = "image_check",
+        visible_alias = "image-check",
+        default_value_t = 1,
+        value_parser = clap::value_parser!(u8).range(0..=1)
+    )]
+    pub image_check: u8,
+    /// The image check's largest median epipolar distance (pixels) of the verified
+    /// matches of a pair the model's relative pose agrees with.
+    #[arg(
+        long = "image_check_max_error",
+        visible_alias = "image-check-max-error",
+        default_value_t = crate::refine::image_check::DEFAULT_MAX_ERROR_PX
+    )]
+    pub image_check_max_error: f64,
     /// Robust loss of the bundle adjustment.
     #[arg(long, value_enum, default_value = "cauchy")]
     pub loss: LossArg,
@@ -230,6 +254,7 @@ impl RefineArgs {
             refine,
             intrinsics,
             track_refinement,
+            image_check_max_error_px: (self.image_check == 1).then_some(self.image_check_max_error),
             output_format: self.output_type,
             stats_path: self.stats_path.clone(),
             overwrite: self.overwrite,

@@ -3,9 +3,14 @@
 //! patch track refinement unless off), write the refined model as a new folder and,
 //! on request, the statistics as JSON.
 //!
+//! Before the rounds, the image check ([`super::image_check`], on unless
+//! `image_check_max_error_px` is `None`) removes the images the model's verified pairs
+//! contradict; fewer than two images left is an error, and nothing is written.
+//!
 //! Decided: the input model is never modified and the output folder must differ from
 //! it; an output folder that is not empty, or an existing statistics file, is only
 //! replaced with `overwrite`. Nothing is written when a check fails.
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -14,9 +19,11 @@ use crate::colmap::database::{Database, DatabaseError};
 use crate::colmap::model::{read_model, write_model, ModelError, ModelFormat};
 use crate::util::fs::{write_file_atomically, FsError};
 
+use super::image_check::{contradicted_images, remove_images, RemovedImage};
 use super::inputs::{check_image_sizes, check_inputs, same_path, InputError};
 use super::intrinsics::choose_intrinsics;
 pub use super::intrinsics::IntrinsicsMode;
+use super::pair_check::PairCheckError;
 use super::track::{PatchRefineOptions, PatchTrackRefinement};
 use super::{refine, RefineError, RefineOptions, RefineReport, TrackRefinement};
 
@@ -38,6 +45,9 @@ pub struct RefineJobOptions {
     pub intrinsics: IntrinsicsMode,
     /// Patch track refinement before the rounds; none when `None`.
     pub track_refinement: Option<PatchRefineOptions>,
+    /// The image check's largest median epipolar distance (pixels) of an agreeing
+    /// pair; the check is off when `None`.
+    pub image_check_max_error_px: Option<f64>,
     pub output_format: ModelFormat,
     /// Write the per-round statistics as JSON here.
     pub stats_path: Option<PathBuf>,
@@ -48,6 +58,11 @@ pub struct RefineJobOptions {
 impl RefineJobOptions {
     /// Checks the outputs against the inputs (as COLMAP's `Options::Check`).
     pub fn check(&self) -> Result<(), RefineJobError> {
+        if let Some(e) = self.image_check_max_error_px {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(RefineJobError::BadImageCheckError { value: e });
+            }
+        }
         if same_path(&self.input_path, &self.output_path) {
             return Err(RefineJobError::OutputIsInput {
                 path: self.output_path.clone(),
@@ -86,6 +101,8 @@ pub enum StatsWriteError {
 /// What can go wrong in the job; each variant names the file or folder.
 #[derive(Debug, thiserror::Error)]
 pub enum RefineJobError {
+    #[error("--image_check_max_error {value}: must be a positive number of pixels")]
+    BadImageCheckError { value: f64 },
     #[error("--output_path {} is the input model's folder: the input is never modified, choose a new folder", path.display())]
     OutputIsInput { path: PathBuf },
     #[error("{} exists and is not empty (pass --overwrite to replace a model there)", path.display())]
@@ -102,6 +119,20 @@ pub enum RefineJobError {
     Database(#[from] DatabaseError),
     #[error(transparent)]
     Inputs(#[from] InputError),
+    #[error("checking the images of {} against the verified pairs of {}", model.display(), database.display())]
+    ImageCheck {
+        model: PathBuf,
+        database: PathBuf,
+        #[source]
+        source: PairCheckError,
+    },
+    #[error("{}: the verified pairs of {} contradict the poses of {removed} of its {registered} images, which leaves fewer than two; no model written (--image_check 0 keeps them)", model.display(), database.display())]
+    NothingLeft {
+        model: PathBuf,
+        database: PathBuf,
+        removed: usize,
+        registered: usize,
+    },
     #[error("refining the model")]
     Refine(#[source] RefineError),
     #[error("writing the refined model to {}", path.display())]
@@ -131,6 +162,10 @@ pub fn run_refine_job(
     })?;
     let db = Database::open_read_only(&options.database_path)?;
     check_inputs(&rec, &db, &options.image_path)?;
+    let removed_images = match options.image_check_max_error_px {
+        Some(max_error_px) => check_images(options, &db, &mut rec, max_error_px, &*progress)?,
+        None => Vec::new(),
+    };
     drop(db);
     if options.track_refinement.is_some() {
         check_image_sizes(&rec, &options.image_path)?;
@@ -178,6 +213,7 @@ pub fn run_refine_job(
     })
     .map_err(RefineJobError::Refine)?;
     report.intrinsics = decision;
+    report.removed_images = removed_images;
     write_model(
         &rec,
         &options.output_path,
@@ -197,6 +233,55 @@ pub fn run_refine_job(
         })?;
     }
     Ok(report)
+}
+
+/// Runs the image check on `rec` and removes what it finds, one progress line per
+/// removed image.
+fn check_images(
+    options: &RefineJobOptions,
+    db: &Database,
+    rec: &mut crate::colmap::Reconstruction,
+    max_error_px: f64,
+    progress: &(dyn Fn(&str) + Send + Sync),
+) -> Result<Vec<RemovedImage>, RefineJobError> {
+    let geometries = db.all_two_view_geometries()?;
+    let mut keypoints = BTreeMap::new();
+    for &id in rec.images.keys() {
+        if let Some(k) = db.keypoints(id)? {
+            keypoints.insert(id, k);
+        }
+    }
+    let removed =
+        contradicted_images(rec, &geometries, &keypoints, max_error_px).map_err(|source| {
+            RefineJobError::ImageCheck {
+                model: options.input_path.clone(),
+                database: options.database_path.clone(),
+                source,
+            }
+        })?;
+    let registered = rec.images.len();
+    for r in &removed {
+        progress(&format!(
+            "image check: removed {}: the model's pose contradicts {} verified matches of {} pairs (median epipolar distance over {max_error_px} px) and agrees with {} of {}",
+            r.name, r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
+        ));
+    }
+    if registered - removed.len() < 2 {
+        return Err(RefineJobError::NothingLeft {
+            model: options.input_path.clone(),
+            database: options.database_path.clone(),
+            removed: removed.len(),
+            registered,
+        });
+    }
+    let ids: BTreeSet<u32> = removed.iter().map(|r| r.image_id).collect();
+    remove_images(rec, &ids);
+    progress(&format!(
+        "image check: {} of {registered} images removed, {} kept",
+        removed.len(),
+        rec.images.len()
+    ));
+    Ok(removed)
 }
 
 fn write_stats(path: &Path, report: &RefineReport, overwrite: bool) -> Result<(), StatsWriteError> {

@@ -29,9 +29,11 @@
 //! Around it: [`job`] is the `tiepoint refine` job (read, check with [`inputs`],
 //! choose the intrinsics with [`intrinsics`], refine, write a new model); [`pair_check`] judges a database's verified pairs
 //! against a model and [`prune`] writes a database copy without the contradicted
-//! ones (`tiepoint prune_pairs`).
+//! ones (`tiepoint prune_pairs`); [`image_check`] removes the registered images whose
+//! pose those pairs contradict, before refinement.
 pub mod ba;
 pub mod filter;
+pub mod image_check;
 pub mod inputs;
 pub mod intrinsics;
 pub mod job;
@@ -205,6 +207,8 @@ pub struct RefineReport {
     pub rounds: Vec<RoundReport>,
     /// How `--intrinsics auto` chose the intrinsics, when it ran.
     pub intrinsics: Option<intrinsics::IntrinsicsDecision>,
+    /// Images the image check removed before the rounds, in order ([`image_check`]).
+    pub removed_images: Vec<image_check::RemovedImage>,
 }
 
 impl RefineReport {
@@ -338,5 +342,6 @@ pub fn refine(
         track_refinement: total_moved,
         rounds,
         intrinsics: None,
+        removed_images: Vec::new(),
     })
 }

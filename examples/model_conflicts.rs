@@ -1,0 +1,50 @@
+//! The image check of `tiepoint refine` (docs/decisions/192-image-check.md) on a model
+//! and its database, without refining: one line per verified pair of two registered
+//! images (`PAIR image1 image2 verified_matches median_epipolar_px`), then one line per
+//! image the check removes, in order (`REMOVE name agree M (P) contradict M (P)`).
+//! Usage: `cargo run --release --example model_conflicts -- DB MODEL [MAX_ERROR_PX]`.
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use tiepoint::colmap::database::Database;
+use tiepoint::colmap::model::read_model;
+use tiepoint::refine::image_check::{contradicted_images, DEFAULT_MAX_ERROR_PX};
+use tiepoint::refine::pair_check::check_pairs;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let db = Database::open_read_only(&args[1])?;
+    let rec = read_model(Path::new(&args[2]))?;
+    let max_error: f64 = args
+        .get(3)
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(DEFAULT_MAX_ERROR_PX);
+    let geometries = db.all_two_view_geometries()?;
+    let mut keypoints = BTreeMap::new();
+    for &id in rec.images.keys() {
+        if let Some(k) = db.keypoints(id)? {
+            keypoints.insert(id, k);
+        }
+    }
+    for c in check_pairs(&rec, &geometries, &keypoints)? {
+        println!(
+            "PAIR {} {} {} {:.2}",
+            rec.images[&c.image_id1].name,
+            rec.images[&c.image_id2].name,
+            c.num_matches,
+            c.median_error_px
+        );
+    }
+    for r in contradicted_images(&rec, &geometries, &keypoints, max_error)? {
+        println!(
+            "REMOVE {} agree {} ({}) contradict {} ({})",
+            r.name,
+            r.agreeing_matches,
+            r.agreeing_pairs,
+            r.contradicting_matches,
+            r.contradicting_pairs
+        );
+    }
+    Ok(())
+}
