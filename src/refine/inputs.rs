@@ -4,9 +4,12 @@
 //! the database's keypoint positions (0.01 px, the keypoints being float32), and must
 //! be a file in the image folder. A model of another dataset fails these checks.
 //! Track refinement also needs every image to decode at its camera's size.
+//! The database's id of an image may differ from the model's: images are matched by
+//! name, and the keypoints read are returned under the model's ids.
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use crate::colmap::database::{Database, DatabaseError};
+use crate::colmap::database::{Database, DatabaseError, Keypoints};
 use crate::colmap::Reconstruction;
 
 /// What the checks found wrong; each variant names the files and images.
@@ -71,12 +74,13 @@ fn list(names: &[String]) -> String {
     s
 }
 
-/// Checks the model against the database and the image folder (module docs).
+/// Checks the model against the database and the image folder (module docs), and
+/// returns the database's keypoints of the model's images, by the model's image id.
 pub fn check_inputs(
     rec: &Reconstruction,
     db: &Database,
     image_path: &Path,
-) -> Result<(), InputError> {
+) -> Result<BTreeMap<u32, Keypoints>, InputError> {
     if !image_path.is_dir() {
         return Err(InputError::NoImageFolder {
             path: image_path.to_path_buf(),
@@ -85,6 +89,7 @@ pub fn check_inputs(
     let mut not_in_db = Vec::new();
     let mut other_keypoints = Vec::new();
     let mut not_in_folder = Vec::new();
+    let mut read = BTreeMap::new();
     for image in rec.images.values() {
         if !image_path.join(&image.name).is_file() {
             not_in_folder.push(image.name.clone());
@@ -127,6 +132,7 @@ pub fn check_inputs(
                 image.name, p.xy[0], p.xy[1]
             ));
         }
+        read.insert(image.image_id, keypoints);
     }
     if !not_in_db.is_empty() {
         return Err(InputError::NotInDatabase {
@@ -151,7 +157,7 @@ pub fn check_inputs(
             names: list(&not_in_folder),
         });
     }
-    Ok(())
+    Ok(read)
 }
 
 /// Track refinement reads the images: each must decode at its camera's size (images

@@ -15,7 +15,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crate::colmap::database::{Database, DatabaseError};
+use crate::colmap::database::{Database, DatabaseError, Keypoints};
 use crate::colmap::model::{read_model, write_model, ModelError, ModelFormat};
 use crate::util::fs::{write_file_atomically, FsError};
 
@@ -161,11 +161,14 @@ pub fn run_refine_job(
         source,
     })?;
     let db = Database::open_read_only(&options.database_path)?;
-    check_inputs(&rec, &db, &options.image_path)?;
+    let keypoints = check_inputs(&rec, &db, &options.image_path)?;
     let removed_images = match options.image_check_max_error_px {
-        Some(max_error_px) => check_images(options, &db, &mut rec, max_error_px, &*progress)?,
+        Some(max_error_px) => {
+            check_images(options, &db, &keypoints, &mut rec, max_error_px, &*progress)?
+        }
         None => Vec::new(),
     };
+    drop(keypoints);
     drop(db);
     if options.track_refinement.is_some() {
         check_image_sizes(&rec, &options.image_path)?;
@@ -236,21 +239,32 @@ pub fn run_refine_job(
 }
 
 /// Runs the image check on `rec` and removes what it finds, one progress line per
-/// removed image.
+/// removed image. `keypoints` are [`check_inputs`]'s, by the model's image ids; the
+/// verified pairs are read under the database's ids and renamed to the model's.
 fn check_images(
     options: &RefineJobOptions,
     db: &Database,
+    keypoints: &BTreeMap<u32, Keypoints>,
     rec: &mut crate::colmap::Reconstruction,
     max_error_px: f64,
     progress: &(dyn Fn(&str) + Send + Sync),
 ) -> Result<Vec<RemovedImage>, RefineJobError> {
-    let geometries = db.all_two_view_geometries()?;
-    let mut keypoints = BTreeMap::new();
-    for &id in rec.images.keys() {
-        if let Some(k) = db.keypoints(id)? {
-            keypoints.insert(id, k);
-        }
-    }
+    let model_id: BTreeMap<&str, u32> = rec
+        .images
+        .values()
+        .map(|im| (im.name.as_str(), im.image_id))
+        .collect();
+    let to_model: BTreeMap<u32, u32> = db
+        .images()?
+        .into_iter()
+        .filter_map(|r| Some((r.image_id, *model_id.get(r.name.as_str())?)))
+        .collect();
+    // Pairs with an image outside the model are not judged, so they are left out here.
+    let geometries: Vec<_> = db
+        .all_two_view_geometries()?
+        .into_iter()
+        .filter_map(|((a, b), g)| Some(((*to_model.get(&a)?, *to_model.get(&b)?), g)))
+        .collect();
     let removed =
         contradicted_images(rec, &geometries, &keypoints, max_error_px).map_err(|source| {
             RefineJobError::ImageCheck {
