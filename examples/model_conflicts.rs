@@ -1,7 +1,8 @@
 //! The image check of `tiepoint refine` (docs/decisions/192-image-check.md) on a model
 //! and its database, without refining: one line per verified pair of two registered
 //! images (`PAIR image1 image2 verified_matches median_epipolar_px`), then one line per
-//! image the check removes, in order (`REMOVE name agree M (P) contradict M (P)`).
+//! image the check removes, in order (`REMOVE name agree M (P) contradict M (P) group
+//! NAMES`; the counts of a group are over the pairs across its boundary).
 //! Usage: `cargo run --release --example model_conflicts -- DB MODEL [MAX_ERROR_PX]`.
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -38,12 +39,13 @@ fn main() -> anyhow::Result<()> {
     }
     for r in contradicted_images(&rec, &geometries, &keypoints, max_error)? {
         println!(
-            "REMOVE {} agree {} ({}) contradict {} ({})",
+            "REMOVE {} agree {} ({}) contradict {} ({}) group {}",
             r.name,
             r.agreeing_matches,
             r.agreeing_pairs,
             r.contradicting_matches,
-            r.contradicting_pairs
+            r.contradicting_pairs,
+            r.group.join(",")
         );
     }
     Ok(())

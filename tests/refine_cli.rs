@@ -301,6 +301,7 @@ fn an_image_its_verified_pairs_contradict_is_removed_and_named() {
     assert_eq!(removed.len(), 1);
     assert_eq!(removed[0]["name"], wrong_name.as_str());
     assert_eq!(removed[0]["agreeing_pairs"], 0);
+    assert_eq!(removed[0]["group"], serde_json::json!([wrong_name]));
 
     // --image_check 0 keeps every image.
     let kept = tmp.path().join("kept");

@@ -48,8 +48,11 @@ registered images on the model's relative pose: it agrees when the median symmet
 epipolar distance of its verified matches is at most --image_check_max_error (4 px).
 An image with more contradicting than agreeing pairs, holding more verified matches
 too, was posed from wrong pairs (repeated structure) and is removed with its observations,
-one image at a time, the most contradicted first; each is named on stderr and in
---stats_path (key \"removed_images\"). Fewer than two images left is an error.
+one image at a time, the most contradicted first. When no image is, a group of images
+held together by agreeing pairs (fewer than half of those left) is judged the same way
+on the pairs across its boundary, and removed as one: the mapper can place a few images
+wrong together. Each removed image is named on stderr and in --stats_path (key
+\"removed_images\", with its \"group\"). Fewer than two images left is an error.
 Track refinement (--track_refinement patch) first moves every track's observations to
 sub-pixel agreement with a reference view by patch matching in the full-resolution
 images of --image_path (before round 1, or before every round with
@@ -155,8 +158,8 @@ pub struct RefineArgs {
         default_value_t = 16
     )]
     pub patch_cached_images: usize,
-    /// Remove the images whose pose the model's verified pairs contradict, before the
-    /// rounds (1, the default) or keep every image (0).
+    /// Remove the images (alone or as a group) whose poses the model's verified pairs
+    /// contradict, before the rounds (1, the default) or keep every image (0).
     #[arg(
         long = "image_check",
         visible_alias = "image-check",

@@ -22,6 +22,18 @@
 //!   image id), and the counts are
 //!   taken again without it: a wrongly posed image makes its right partners'
 //!   pairs contradict too, and they must not go with it.
+//! - When no single image is contradicted, groups are: the mapper can place a few
+//!   images wrong together (a street-level group attached through one wrong pair), and
+//!   their pairs among themselves then agree, so no image of the group is outvoted.
+//!   A group is judged as one image is, on the pairs across its boundary only (its
+//!   pairs among themselves say nothing about where the group is). Candidates are
+//!   grown from every image: add the image outside the group with most agreeing
+//!   matches to it (a rigid group is held together by agreeing pairs), and test after
+//!   each addition; the first contradicted group on the way is that image's candidate.
+//!   A group stays a minority of the images left (fewer than half): the model is what
+//!   most of its images agree on. Of the candidates, the largest share of contradicting
+//!   matches goes first (ties: the smaller group, more contradicting matches, then the
+//!   smaller first image id).
 //! - Removing an image deletes its observations; 3D points left with fewer than two
 //!   are deleted. Poses of the other images are not touched.
 //! - Pairs with an image that is not in the model, or without verified matches, are
@@ -49,6 +61,10 @@ pub struct RemovedImage {
     /// Verified matches and pairs the pose contradicts.
     pub contradicting_matches: usize,
     pub contradicting_pairs: usize,
+    /// The images removed together with it, itself included, by name (one name for an
+    /// image judged alone); the counts are then the group's, over the pairs across its
+    /// boundary.
+    pub group: Vec<String>,
 }
 
 #[derive(Debug, Default, Clone, Copy)]
@@ -71,63 +87,204 @@ impl Counts {
     }
 }
 
+/// One judged pair: its images, its verified matches and whether it agrees.
+#[derive(Debug, Clone, Copy)]
+struct Judged {
+    ids: (u32, u32),
+    matches: usize,
+    agrees: bool,
+}
+
+impl Counts {
+    fn add(&mut self, p: &Judged) {
+        if p.agrees {
+            self.agreeing_matches += p.matches;
+            self.agreeing_pairs += 1;
+        } else {
+            self.contradicting_matches += p.matches;
+            self.contradicting_pairs += 1;
+        }
+    }
+
+    fn subtract(&mut self, p: &Judged) {
+        if p.agrees {
+            self.agreeing_matches -= p.matches;
+            self.agreeing_pairs -= 1;
+        } else {
+            self.contradicting_matches -= p.matches;
+            self.contradicting_pairs -= 1;
+        }
+    }
+}
+
+/// A set of images to remove with the counts over the pairs across its boundary.
+struct Candidate {
+    images: Vec<u32>,
+    counts: Counts,
+}
+
+impl Candidate {
+    /// Whether `self` goes before `other`: a larger contradicting share, then a
+    /// smaller group, then more contradicting matches (the caller visits the first
+    /// images in id order and keeps the earlier on a full tie).
+    fn before(&self, other: &Candidate) -> bool {
+        self.counts
+            .share()
+            .total_cmp(&other.counts.share())
+            .then(other.images.len().cmp(&self.images.len()))
+            .then(
+                self.counts
+                    .contradicting_matches
+                    .cmp(&other.counts.contradicting_matches),
+            )
+            .is_gt()
+    }
+}
+
 /// The images of `rec` that the verified pairs contradict, in the order they are
-/// removed (see the module docs). `rec` is not changed.
+/// removed (see the module docs): each entry names the group it went with. `rec` is
+/// not changed.
 pub fn contradicted_images(
     rec: &Reconstruction,
     geometries: &[((u32, u32), TwoViewGeometry)],
     keypoints: &BTreeMap<u32, Keypoints>,
     max_error_px: f64,
 ) -> Result<Vec<RemovedImage>, PairCheckError> {
-    let checks = check_pairs(rec, geometries, keypoints)?;
-    let mut removed: BTreeSet<u32> = BTreeSet::new();
+    let judged: Vec<Judged> = check_pairs(rec, geometries, keypoints)?
+        .into_iter()
+        .filter(|c| c.num_matches > 0)
+        .map(|c| Judged {
+            ids: (c.image_id1, c.image_id2),
+            matches: c.num_matches,
+            agrees: c.median_error_px <= max_error_px,
+        })
+        .collect();
+    let mut pairs_of: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for (i, p) in judged.iter().enumerate() {
+        pairs_of.entry(p.ids.0).or_default().push(i);
+        pairs_of.entry(p.ids.1).or_default().push(i);
+    }
+    // Images without a judged pair are never candidates, but they count in the
+    // model's size that a group must stay a minority of.
+    let mut alive: BTreeSet<u32> = rec.images.keys().copied().collect();
     let mut out = Vec::new();
     loop {
-        let mut counts: BTreeMap<u32, Counts> = BTreeMap::new();
-        for c in &checks {
-            if c.num_matches == 0
-                || removed.contains(&c.image_id1)
-                || removed.contains(&c.image_id2)
-            {
-                continue;
-            }
-            for id in [c.image_id1, c.image_id2] {
-                let e = counts.entry(id).or_default();
-                if c.median_error_px <= max_error_px {
-                    e.agreeing_matches += c.num_matches;
-                    e.agreeing_pairs += 1;
-                } else {
-                    e.contradicting_matches += c.num_matches;
-                    e.contradicting_pairs += 1;
-                }
-            }
-        }
-        // BTreeMap order and a strict comparison: the smaller id wins a full tie.
-        let mut worst: Option<(u32, Counts)> = None;
-        for (&id, c) in &counts {
-            let worse = |w: &Counts| {
-                c.share()
-                    .total_cmp(&w.share())
-                    .then(c.contradicting_matches.cmp(&w.contradicting_matches))
-                    .is_gt()
-            };
-            if c.contradicted() && worst.is_none_or(|(_, w)| worse(&w)) {
-                worst = Some((id, *c));
-            }
-        }
-        let Some((id, c)) = worst else {
+        let Some(c) = worst_image(&judged, &pairs_of, &alive)
+            .or_else(|| worst_group(&judged, &pairs_of, &alive))
+        else {
             return Ok(out);
         };
-        removed.insert(id);
-        out.push(RemovedImage {
-            image_id: id,
-            name: rec.images[&id].name.clone(),
-            agreeing_matches: c.agreeing_matches,
-            agreeing_pairs: c.agreeing_pairs,
-            contradicting_matches: c.contradicting_matches,
-            contradicting_pairs: c.contradicting_pairs,
-        });
+        let group: Vec<String> = c
+            .images
+            .iter()
+            .map(|id| rec.images[id].name.clone())
+            .collect();
+        for id in &c.images {
+            alive.remove(id);
+            out.push(RemovedImage {
+                image_id: *id,
+                name: rec.images[id].name.clone(),
+                agreeing_matches: c.counts.agreeing_matches,
+                agreeing_pairs: c.counts.agreeing_pairs,
+                contradicting_matches: c.counts.contradicting_matches,
+                contradicting_pairs: c.counts.contradicting_pairs,
+                group: group.clone(),
+            });
+        }
     }
+}
+
+/// The pairs of `id` whose other image is alive.
+fn live_pairs<'a>(
+    judged: &'a [Judged],
+    pairs_of: &'a BTreeMap<u32, Vec<usize>>,
+    alive: &'a BTreeSet<u32>,
+    id: u32,
+) -> impl Iterator<Item = (u32, &'a Judged)> + 'a {
+    pairs_of
+        .get(&id)
+        .into_iter()
+        .flatten()
+        .filter_map(move |&i| {
+            let p = &judged[i];
+            let other = if p.ids.0 == id { p.ids.1 } else { p.ids.0 };
+            alive.contains(&other).then_some((other, p))
+        })
+}
+
+/// The most contradicted single image, if any is.
+fn worst_image(
+    judged: &[Judged],
+    pairs_of: &BTreeMap<u32, Vec<usize>>,
+    alive: &BTreeSet<u32>,
+) -> Option<Candidate> {
+    let mut worst: Option<Candidate> = None;
+    for &id in alive {
+        let mut counts = Counts::default();
+        for (_, p) in live_pairs(judged, pairs_of, alive, id) {
+            counts.add(p);
+        }
+        let c = Candidate {
+            images: vec![id],
+            counts,
+        };
+        if counts.contradicted() && worst.as_ref().is_none_or(|w| c.before(w)) {
+            worst = Some(c);
+        }
+    }
+    worst
+}
+
+/// The most contradicted group of two or more images grown from one image (see the
+/// module docs), if any is.
+fn worst_group(
+    judged: &[Judged],
+    pairs_of: &BTreeMap<u32, Vec<usize>>,
+    alive: &BTreeSet<u32>,
+) -> Option<Candidate> {
+    let mut worst: Option<Candidate> = None;
+    for &first in alive {
+        let mut group = BTreeSet::from([first]);
+        let mut boundary = Counts::default();
+        // Agreeing matches of each image outside the group to the group.
+        let mut link: BTreeMap<u32, usize> = BTreeMap::new();
+        let mut join = |id: u32, group: &mut BTreeSet<u32>, boundary: &mut Counts| {
+            group.insert(id);
+            link.remove(&id);
+            for (other, p) in live_pairs(judged, pairs_of, alive, id) {
+                if group.contains(&other) {
+                    boundary.subtract(p);
+                } else {
+                    boundary.add(p);
+                    if p.agrees {
+                        *link.entry(other).or_default() += p.matches;
+                    }
+                }
+            }
+            // The strongest link, the smaller id on a tie.
+            link.iter()
+                .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
+                .map(|(&id, _)| id)
+        };
+        let mut next = join(first, &mut group, &mut boundary);
+        while let Some(id) = next {
+            if 2 * (group.len() + 1) >= alive.len() {
+                break;
+            }
+            next = join(id, &mut group, &mut boundary);
+            if boundary.contradicted() {
+                let c = Candidate {
+                    images: group.iter().copied().collect(),
+                    counts: boundary,
+                };
+                if worst.as_ref().is_none_or(|w| c.before(w)) {
+                    worst = Some(c);
+                }
+                break;
+            }
+        }
+    }
+    worst
 }
 
 /// Removes `image_ids` from `rec` with their observations; 3D points left with fewer
@@ -249,6 +406,91 @@ mod tests {
         assert_eq!(r.agreeing_pairs, 0);
         // The check leaves the model alone; removal is a separate step.
         assert!(rec.images.contains_key(&wrong));
+    }
+
+    /// Moves images `ids` together: the world turned by `degrees` about a vertical axis
+    /// through the mean of their centres, so their relative poses stay as they were.
+    fn move_together(rec: &mut Reconstruction, ids: &[u32], degrees: f64) {
+        let centres: Vec<Vector3<f64>> = ids
+            .iter()
+            .map(|id| rec.images[id].cam_from_world().camera_center_in_world())
+            .collect();
+        let pivot = centres.iter().sum::<Vector3<f64>>() / centres.len() as f64;
+        let turn = UnitQuaternion::from_scaled_axis(Vector3::z() * degrees.to_radians());
+        for (id, centre) in ids.iter().zip(&centres) {
+            let image = rec.images.get_mut(id).unwrap();
+            let rotation = image.cam_from_world().rotation * turn.inverse();
+            let moved = turn * (centre - pivot) + pivot;
+            let t = -(rotation * moved);
+            let q = rotation.quaternion();
+            image.qvec = [q.w, q.i, q.j, q.k];
+            image.tvec = [t.x, t.y, t.z];
+        }
+    }
+
+    #[test]
+    fn two_images_placed_wrong_together_are_removed_as_a_group() {
+        let scene = scene();
+        let (all, keypoints) = inputs(&scene);
+        // A and B keep their pair; each keeps one pair to the rest (C and D), so
+        // neither is outvoted alone (one agreeing pair, one contradicting).
+        let ((a, b), _) = all[0];
+        let partner = |x: u32| {
+            all.iter()
+                .find_map(|((p, q), _)| {
+                    let other = if *p == x {
+                        *q
+                    } else if *q == x {
+                        *p
+                    } else {
+                        return None;
+                    };
+                    (other != a && other != b).then_some(other)
+                })
+                .unwrap()
+        };
+        let (c, d) = (partner(a), partner(b));
+        let kept = |p: u32, q: u32| {
+            let touches = |x: u32| p == x || q == x;
+            !(touches(a) || touches(b))
+                || (touches(a) && touches(b))
+                || (touches(a) && touches(c))
+                || (touches(b) && touches(d))
+        };
+        let geometries: Vec<_> = all
+            .iter()
+            .filter(|((p, q), _)| kept(*p, *q))
+            .cloned()
+            .collect();
+        assert!(scene.reconstruction.images.len() > 4);
+        let mut rec = scene.reconstruction.clone();
+        move_together(&mut rec, &[a, b], 5.0);
+        let removed =
+            contradicted_images(&rec, &geometries, &keypoints, DEFAULT_MAX_ERROR_PX).unwrap();
+        let mut ids: Vec<u32> = removed.iter().map(|r| r.image_id).collect();
+        ids.sort();
+        assert_eq!(ids, {
+            let mut v = vec![a, b];
+            v.sort();
+            v
+        });
+        let names: Vec<String> = ids.iter().map(|id| rec.images[id].name.clone()).collect();
+        for r in &removed {
+            assert_eq!(r.group, names);
+            // Judged on the two pairs across the group's boundary, not on A-B.
+            assert_eq!((r.agreeing_pairs, r.contradicting_pairs), (0, 2));
+        }
+        // A moved alone: A-B contradicts too, so A is outvoted on its own and B stays.
+        let mut one = scene.reconstruction.clone();
+        move_together(&mut one, &[a], 5.0);
+        let removed =
+            contradicted_images(&one, &geometries, &keypoints, DEFAULT_MAX_ERROR_PX).unwrap();
+        let ids: Vec<u32> = removed.iter().map(|r| r.image_id).collect();
+        assert_eq!(
+            ids,
+            vec![a],
+            "A is outvoted once B's pair contradicts it too"
+        );
     }
 
     #[test]

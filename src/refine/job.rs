@@ -275,9 +275,21 @@ fn check_images(
         })?;
     let registered = rec.images.len();
     for r in &removed {
+        // A group is named once, on its first image.
+        if r.group.first() != Some(&r.name) {
+            continue;
+        }
+        let (what, whose) = if r.group.len() == 1 {
+            (r.name.clone(), "pose contradicts")
+        } else {
+            (
+                format!("{} together", r.group.join(", ")),
+                "poses contradict, across the group's boundary,",
+            )
+        };
         progress(&format!(
-            "image check: removed {}: the model's pose contradicts {} verified matches of {} pairs (median epipolar distance over {max_error_px} px) and agrees with {} of {}",
-            r.name, r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
+            "image check: removed {what}: the model's {whose} {} verified matches of {} pairs (median epipolar distance over {max_error_px} px) and agree with {} of {}",
+            r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
         ));
     }
     if registered - removed.len() < 2 {
