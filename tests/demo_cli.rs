@@ -205,6 +205,20 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
         model.display()
     );
     let evaluated = refined.evaluated.expect("the refined model evaluated");
+    for im in &evaluated.report.images {
+        eprintln!(
+            "POSE {} {:.4} {:.3}",
+            im.name, im.position_error, im.rotation_error_deg
+        );
+    }
+    if let Some(m) = &tp.mapper.evaluated {
+        for im in &m.report.images {
+            eprintln!(
+                "MAPPER {} {:.4} {:.3}",
+                im.name, im.position_error, im.rotation_error_deg
+            );
+        }
+    }
     assert_eq!(
         evaluated.report.statistics.num_registered_images,
         read_model(&model).expect("model").images.len()

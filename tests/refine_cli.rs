@@ -316,6 +316,28 @@ fn an_image_its_verified_pairs_contradict_is_removed_and_named() {
     );
     assert_eq!(read_model(&kept).unwrap().images.len(), model.images.len());
 
+    // Half of the images posed wrong, each its own way: the images kept would be no
+    // majority of the model, so nothing is written.
+    let mut half = read_model(&sparse).unwrap();
+    let ids: Vec<u32> = half.images.keys().copied().collect();
+    for (i, &id) in ids.iter().enumerate().filter(|(i, _)| i % 2 == 1) {
+        turn_image(&mut half, id, 6.0 + 2.0 * i as f64);
+    }
+    let halved = tmp.path().join("halved");
+    tiepoint::colmap::model::write_model(
+        &half,
+        &halved,
+        tiepoint::colmap::model::ModelFormat::Binary,
+        false,
+    )
+    .unwrap();
+    let none = tmp.path().join("none");
+    assert_refused(
+        refine_cmd(&db, &images, &halved, &none).args(["--track_refinement", "none"]),
+        &none,
+        "the rest is no majority of the model",
+    );
+
     // A distance that is not a positive number of pixels is refused, nothing written.
     let bad = tmp.path().join("bad");
     assert_refused(

@@ -52,7 +52,9 @@ one image at a time, the most contradicted first. When no image is, a group of i
 held together by agreeing pairs (fewer than half of those left) is judged the same way
 on the pairs across its boundary, and removed as one: the mapper can place a few images
 wrong together. Each removed image is named on stderr and in --stats_path (key
-\"removed_images\", with its \"group\"). Fewer than two images left is an error.
+\"removed_images\", with its \"group\"). When half of the model's images or more are
+removed, or fewer than two are left, no model is written (exit 2): the model has no
+majority its verified pairs agree with.
 Track refinement (--track_refinement patch) first moves every track's observations to
 sub-pixel agreement with a reference view by patch matching in the full-resolution
 images of --image_path (before round 1, or before every round with

@@ -34,6 +34,9 @@
 //!   most of its images agree on. Of the candidates, the largest share of contradicting
 //!   matches goes first (ties: the smaller group, more contradicting matches, then the
 //!   smaller first image id).
+//! - The images kept must stay a majority of the model: when half of its images or
+//!   more go, the job writes nothing (`super::job`), since the images that judged the
+//!   others are then no more than those they removed.
 //! - Removing an image deletes its observations; 3D points left with fewer than two
 //!   are deleted. Poses of the other images are not touched.
 //! - Pairs with an image that is not in the model, or without verified matches, are

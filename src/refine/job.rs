@@ -5,7 +5,8 @@
 //!
 //! Before the rounds, the image check ([`super::image_check`], on unless
 //! `image_check_max_error_px` is `None`) removes the images the model's verified pairs
-//! contradict; fewer than two images left is an error, and nothing is written.
+//! contradict; when they are half of the model or more, or fewer than two images are
+//! left, that is an error, and nothing is written.
 //!
 //! Decided: the input model is never modified and the output folder must differ from
 //! it; an output folder that is not empty, or an existing statistics file, is only
@@ -126,7 +127,7 @@ pub enum RefineJobError {
         #[source]
         source: PairCheckError,
     },
-    #[error("{}: the verified pairs of {} contradict the poses of {removed} of its {registered} images, which leaves fewer than two; no model written (--image_check 0 keeps them)", model.display(), database.display())]
+    #[error("{}: the verified pairs of {} contradict the poses of {removed} of its {registered} images; the rest is no majority of the model (or fewer than two images), so no model is written (--image_check 0 keeps them)", model.display(), database.display())]
     NothingLeft {
         model: PathBuf,
         database: PathBuf,
@@ -292,7 +293,10 @@ fn check_images(
             r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
         ));
     }
-    if registered - removed.len() < 2 {
+    // Each group removed is a minority of what is left, but the images kept must also
+    // be a majority of the model: otherwise the images that judged the others are
+    // no more than the ones they removed, and the model as a whole is not supported.
+    if registered - removed.len() < 2 || 2 * removed.len() >= registered {
         return Err(RefineJobError::NothingLeft {
             model: options.input_path.clone(),
             database: options.database_path.clone(),
