@@ -280,16 +280,17 @@ fn check_images(
         if r.group.first() != Some(&r.name) {
             continue;
         }
-        let (what, whose) = if r.group.len() == 1 {
-            (r.name.clone(), "pose contradicts")
+        let (what, whose, agree) = if r.group.len() == 1 {
+            (r.name.clone(), "pose contradicts", "agrees")
         } else {
             (
                 format!("{} together", r.group.join(", ")),
                 "poses contradict, across the group's boundary,",
+                "agree",
             )
         };
         progress(&format!(
-            "image check: removed {what}: the model's {whose} {} verified matches of {} pairs (median epipolar distance over {max_error_px} px) and agree with {} of {}",
+            "image check: removed {what}: the model's {whose} {} verified matches of {} pairs (median epipolar distance over {max_error_px} px) and {agree} with {} matches of {} pairs",
             r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
         ));
     }
