@@ -125,6 +125,19 @@ fn largest(sparse: &Path) -> Option<std::path::PathBuf> {
     best.map(|(_, _, p)| p)
 }
 
+/// Largest camera position error (scene metres) of a right image: the line
+/// `colmap_scripts/demo_seeds.sh` draws between an imprecise and a wrongly placed image,
+/// some twenty times a right model's median on the demo scene.
+const WRONG_POSITION_M: f64 = 1.0;
+
+/// Largest rotation error (degrees) of a right image: a wrongly placed image of the
+/// demo scene is off by tens of degrees, a right one by under one.
+const WRONG_ROTATION_DEG: f64 = 5.0;
+
+/// The README pipeline on a small rendered scene with repeated facades, judged on the
+/// camera poses. `TIEPOINT_TEST_MATCH_ARGS` replaces the match arguments (default
+/// `--tracks connect`), e.g. `--tracks connect --view_graph none` to see the test
+/// without the view-graph check.
 #[test]
 fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
     if support::weights().is_none() {
@@ -133,6 +146,11 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
     let Some(colmap) = support::colmap() else {
         return;
     };
+    let match_args: Vec<String> = std::env::var("TIEPOINT_TEST_MATCH_ARGS")
+        .unwrap_or_else(|_| "--tracks connect".into())
+        .split_whitespace()
+        .map(String::from)
+        .collect();
     let dir = tempfile::tempdir().expect("temp dir");
     let ws = Workspace::new(&dir.path().join("ws"));
     let options = support::mappable_scene_options();
@@ -143,7 +161,7 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
         colmap,
         tiepoint: env!("CARGO_BIN_EXE_tiepoint").into(),
         weights: None,
-        match_args: vec!["--tracks".into(), "connect".into()],
+        match_args: match_args.clone(),
         progress: |line| eprintln!("{line}"),
     };
     let tp = run_tiepoint(&ws, &tools, &truth);
@@ -154,6 +172,34 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
     }
     let refined = run_refine(&ws, &tools, &tp, &truth);
     assert!(tp.mapper.failure.is_none(), "{:?}", tp.mapper.failure);
+
+    // Poses, not counts: every image of the refined model near its ground-truth pose
+    // after the similarity alignment (fewer images would be acceptable, a wrong one not).
+    let evaluated = refined
+        .evaluated
+        .as_ref()
+        .unwrap_or_else(|| panic!("no refined model: {:?}", refined.failure));
+    let wrong: Vec<String> = evaluated
+        .report
+        .images
+        .iter()
+        .filter(|e| {
+            e.position_error > WRONG_POSITION_M || e.rotation_error_deg > WRONG_ROTATION_DEG
+        })
+        .map(|e| {
+            format!(
+                "{} {:.2} m {:.1} deg",
+                e.name, e.position_error, e.rotation_error_deg
+            )
+        })
+        .collect();
+    assert!(
+        wrong.is_empty(),
+        "{} of {} registered images wrongly placed: {wrong:?}",
+        wrong.len(),
+        evaluated.report.images.len()
+    );
+    assert!(evaluated.report.images.len() >= 3);
 
     // One camera per folder: the aerial images share one, the street-level another.
     let db = Database::open_read_only(&ws.tiepoint_db).expect("database");
@@ -185,7 +231,10 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
     assert_eq!(commands.len(), 3, "{commands:#?}");
     assert!(commands[0].contains(" match "), "{}", commands[0]);
     assert!(
-        commands[0].ends_with("--single_camera_per_folder --tracks connect"),
+        commands[0].ends_with(&format!(
+            "--single_camera_per_folder {}",
+            match_args.join(" ")
+        )),
         "{}",
         commands[0]
     );
@@ -204,21 +253,6 @@ fn tiepoint_side_runs_the_readme_pipeline_on_a_small_scene() {
         commands[2],
         model.display()
     );
-    let evaluated = refined.evaluated.expect("the refined model evaluated");
-    for im in &evaluated.report.images {
-        eprintln!(
-            "POSE {} {:.4} {:.3}",
-            im.name, im.position_error, im.rotation_error_deg
-        );
-    }
-    if let Some(m) = &tp.mapper.evaluated {
-        for im in &m.report.images {
-            eprintln!(
-                "MAPPER {} {:.4} {:.3}",
-                im.name, im.position_error, im.rotation_error_deg
-            );
-        }
-    }
     assert_eq!(
         evaluated.report.statistics.num_registered_images,
         read_model(&model).expect("model").images.len()
