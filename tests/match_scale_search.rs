@@ -124,4 +124,28 @@ fn a_pair_two_and_a_half_times_apart_in_scale_is_matched_with_the_coarser_image_
         "{correct} of {verified} correct"
     );
     assert!(correct > plain_correct, "{correct} vs {plain_correct}");
+
+    // The store keeps the maps as the images are and the scoring size's turns, not the
+    // magnified map the search matched with, nor turns at full size.
+    let store = dir.path().join("search.db.tiepoint");
+    let maps = support::stored_feature_maps(&store);
+    assert!(maps.iter().any(|m| m.1 == 480 && m.2 == 0), "{maps:?}");
+    assert!(maps.iter().any(|m| m.1 == 256 && m.2 != 0), "{maps:?}");
+    for (name, size, k, magnification) in &maps {
+        assert_eq!(*magnification, 1, "{name} {size} {k}");
+        assert!(*k == 0 || *size == 256, "{name} turned {k} at {size}");
+    }
+    // A rerun on that store, its pair forgotten, computes the magnified map again and
+    // writes the same verified matches.
+    std::fs::remove_dir_all(store.join("pairs")).unwrap();
+    for file in ["search.db", "search.db-wal", "search.db-shm"] {
+        let _ = std::fs::remove_file(dir.path().join(file));
+    }
+    let (again_correct, again_verified, again) = run(dir.path(), &images, "search");
+    assert_eq!(
+        (again_correct, again_verified),
+        (correct, verified),
+        "{again}"
+    );
+    assert_eq!(again["scale_scores"], searched["scale_scores"]);
 }

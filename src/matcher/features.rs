@@ -151,6 +151,30 @@ pub struct ImageSource {
     pub path: PathBuf,
 }
 
+/// Which feature maps the persistent cache is given (all are looked up there).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Persist {
+    /// Every map computed.
+    All,
+    /// The maps as the image is, at any size, and every orientation at this size (the
+    /// rotation search's and the retrieval's scoring size); magnified maps and turned
+    /// maps at other sizes stay in memory only. So the cache grows with the images,
+    /// not with the orientations and magnifications the pairs ask for; those are
+    /// recomputed from the image (one backbone run) when a later run needs them.
+    UprightAndTurnsAt(u32),
+}
+
+impl Persist {
+    /// Whether the map of `image_size`, magnified `upscale` times and turned `k`·45°,
+    /// goes to the persistent cache.
+    pub fn keeps(self, image_size: u32, upscale: u32, k: u8) -> bool {
+        match self {
+            Persist::All => true,
+            Persist::UprightAndTurnsAt(size) => upscale == 1 && (k == 0 || image_size == size),
+        }
+    }
+}
+
 /// Counts of the work done, for reports and tests.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ExtractorCounts {
@@ -167,11 +191,12 @@ pub struct ExtractorCounts {
 ///
 /// Memory holds feature maps of at most [`MEMORY_BYTES`] of descriptors in all (least
 /// recently used dropped first, the newest always kept); the
-/// persistent cache, when given, holds all of them.
+/// persistent cache, when given, holds those [`Persist`] keeps (all by default).
 pub struct Extractor<'a> {
     compute: &'a dyn MatchCompute,
     images: Vec<ImageSource>,
     cache: Option<&'a dyn FeatureCache>,
+    persist: Persist,
     memory: Mutex<Lru<FeatureKey, Arc<ImageFeatures>>>,
     counts: Mutex<ExtractorCounts>,
     times: StageTimes,
@@ -188,10 +213,16 @@ impl<'a> Extractor<'a> {
             compute,
             images,
             cache,
+            persist: Persist::All,
             memory: Mutex::new(Lru::with_budget(MEMORY_BYTES)),
             counts: Mutex::new(ExtractorCounts::default()),
             times: StageTimes::default(),
         }
+    }
+
+    /// The same extractor giving the persistent cache only the maps `persist` keeps.
+    pub fn persisting(self, persist: Persist) -> Extractor<'a> {
+        Extractor { persist, ..self }
     }
 
     /// The backend the backbone, coarse matching and fine head run on.
@@ -328,7 +359,10 @@ impl<'a> Extractor<'a> {
                     )
                 })?;
                 self.bump(|c| c.network_runs += 1);
-                if let Some(cache) = self.cache {
+                if let Some(cache) = self
+                    .cache
+                    .filter(|_| self.persist.keeps(image_size, upscale, k))
+                {
                     let saved = self.times.time(Stage::FeatureStore, || {
                         cache.save(&src, image_size, upscale, k, &f)
                     });

@@ -195,6 +195,35 @@ pub fn analyzer_value(text: &str, label: &str) -> f64 {
 }
 
 /// The pair records (`<store>/pairs/*.json`) of a match store, in file-name order.
+/// The feature maps a match store holds, as (image name, network size, orientation k,
+/// magnification), read from each `features/*.feat` file's key (`src/matcher/store.rs`:
+/// magic, key length, key `v<version>\0name\0bytes\0mtime\0size\0k\0weights[\0x<m>]`).
+pub fn stored_feature_maps(store: &Path) -> Vec<(String, u32, u8, u32)> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(store.join("features")).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "feat") {
+            continue;
+        }
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[..8], b"TPFEAT01", "{}", path.display());
+        let len = u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize;
+        let key = std::str::from_utf8(&bytes[12..12 + len]).unwrap();
+        let fields: Vec<&str> = key.split('\0').collect();
+        let magnification = fields
+            .get(7)
+            .map_or(1, |m| m.trim_start_matches('x').parse().unwrap());
+        out.push((
+            fields[1].to_owned(),
+            fields[4].parse().unwrap(),
+            fields[5].parse().unwrap(),
+            magnification,
+        ));
+    }
+    out.sort();
+    out
+}
+
 pub fn pair_records(store: &Path) -> Vec<serde_json::Value> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(store.join("pairs"))
         .unwrap_or_else(|e| panic!("{}: {e}", store.join("pairs").display()))

@@ -46,7 +46,7 @@ use crate::image::GrayImage;
 use crate::matcher::compute::MatchCompute;
 use crate::matcher::device::{self, Device, DeviceError};
 use crate::matcher::error::PipelineError;
-use crate::matcher::features::{Extractor, FeatureCache, ImageSource};
+use crate::matcher::features::{Extractor, FeatureCache, ImageSource, Persist};
 use crate::matcher::ledger::{Ledger, LedgerError};
 use crate::matcher::network::xfeat::XFeat;
 use crate::matcher::network::{NetworkError, StateDict, WeightsError};
@@ -445,7 +445,8 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         device.backend(),
         image_sources(&registered, options),
         Some(&store),
-    );
+    )
+    .persisting(store_rule(options));
     let matcher = PairMatcher {
         sources: (!shard_stores.is_empty()).then_some(shard_stores.as_slice()),
         ..PairMatcher::new(&extractor, &store, &registered, options)
@@ -709,6 +710,12 @@ struct PairMatcher<'a> {
 /// Totals of the sub-pixel stage: matches, moved, sum of the moves in pixels.
 #[derive(Default)]
 struct SubpixelTotals(usize, usize, f64);
+
+/// What the match store keeps of the feature maps: the upright maps and the scoring
+/// size's turns (see [`Persist`]), so that it grows with the images only.
+pub(crate) fn store_rule(options: &MatchJobOptions) -> Persist {
+    Persist::UprightAndTurnsAt(options.pipeline_options().scoring_image_size)
+}
 
 /// The image files of `registered`, for the extractor.
 fn image_sources(registered: &[Registered], options: &MatchJobOptions) -> Vec<ImageSource> {

@@ -9,8 +9,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use super::{
-    image_sources, make_pair_list, register_images, MatchJobError, MatchJobOptions, MatchJobReport,
-    PairFeatures, PairMatcher, Registered,
+    image_sources, make_pair_list, register_images, store_rule, MatchJobError, MatchJobOptions,
+    MatchJobReport, PairFeatures, PairMatcher, Registered,
 };
 use crate::colmap::database::Database;
 use crate::matcher::compute::MatchCompute;
@@ -139,7 +139,8 @@ pub(super) fn run_shard(
     if options.stats_path.is_some() {
         eprintln!("note: --stats_path is written by tiepoint merge_shards, not by a shard");
     }
-    let extractor = Extractor::new(backend, image_sources(&registered, options), Some(&store));
+    let extractor = Extractor::new(backend, image_sources(&registered, options), Some(&store))
+        .persisting(store_rule(options));
     let matcher = PairMatcher {
         name_reused: true,
         ..PairMatcher::new(&extractor, &store, &registered, options)
