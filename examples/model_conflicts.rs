@@ -2,7 +2,8 @@
 //! and its database, without refining: one line per verified pair of two registered
 //! images (`PAIR image1 image2 verified_matches median_epipolar_px`), then one line per
 //! image the check removes, in order (`REMOVE name agree M (P) contradict M (P) group
-//! NAMES`; the counts of a group are over the pairs across its boundary).
+//! NAMES REASON observations N`; the counts of a group are over the pairs across its
+//! boundary).
 //! Usage: `cargo run --release --example model_conflicts -- DB MODEL [MAX_ERROR_PX]`.
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -39,13 +40,15 @@ fn main() -> anyhow::Result<()> {
     }
     for r in contradicted_images(&rec, &geometries, &keypoints, max_error)? {
         println!(
-            "REMOVE {} agree {} ({}) contradict {} ({}) group {}",
+            "REMOVE {} agree {} ({}) contradict {} ({}) group {} {:?} observations {}",
             r.name,
             r.agreeing_matches,
             r.agreeing_pairs,
             r.contradicting_matches,
             r.contradicting_pairs,
-            r.group.join(",")
+            r.group.join(","),
+            r.reason,
+            r.observations
         );
     }
     Ok(())

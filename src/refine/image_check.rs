@@ -34,6 +34,11 @@
 //!   most of its images agree on. Of the candidates, the largest share of contradicting
 //!   matches goes first (ties: the smaller group, more contradicting matches, then the
 //!   smaller first image id).
+//! - An image with fewer than [`MIN_OBSERVATIONS`] observations of 3D points another
+//!   image left observes is removed first, whenever that happens (in the mapper's
+//!   output, or after its partners went): the mapper needs as many to register an
+//!   image, so nothing left supports its pose. The fewest first, then counted again.
+//!   The job applies the same rule to the refined model ([`unsupported_images`]).
 //! - The images kept must stay a majority of the model: when half of its images or
 //!   more go, the job writes nothing (`super::job`), since the images that judged the
 //!   others are then no more than those they removed.
@@ -68,7 +73,30 @@ pub struct RemovedImage {
     /// image judged alone); the counts are then the group's, over the pairs across its
     /// boundary.
     pub group: Vec<String>,
+    /// Why it went.
+    pub reason: RemovalReason,
+    /// Its observations of 3D points that another image left also observes, when it
+    /// went.
+    pub observations: usize,
 }
+
+/// Why the check removed an image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RemovalReason {
+    /// Its verified pairs (or its group's, across the boundary) contradict its pose.
+    Contradicted,
+    /// Fewer than [`MIN_OBSERVATIONS`] of its observations are shared with the images
+    /// left: the mapper would not have registered it on that.
+    TooFewObservations,
+}
+
+/// Fewest observations of 3D points shared with other images an image keeps:
+/// COLMAP's `Mapper.abs_pose_min_num_inliers` (30), the 2D–3D inliers its mapper
+/// needs to register an image at all. An image below it after its partners went, or
+/// already in the mapper's output (its observations filtered after registration), has
+/// a pose nothing in the model supports any more.
+pub const MIN_OBSERVATIONS: usize = 30;
 
 #[derive(Debug, Default, Clone, Copy)]
 struct Counts {
@@ -172,6 +200,13 @@ pub fn contradicted_images(
     let mut alive: BTreeSet<u32> = rec.images.keys().copied().collect();
     let mut out = Vec::new();
     loop {
+        let observations = shared_observations(rec, &alive);
+        if let Some((id, n)) = least_supported(&observations) {
+            let counts = image_counts(&judged, &pairs_of, &alive, id);
+            alive.remove(&id);
+            out.push(unsupported(rec, id, n, counts));
+            continue;
+        }
         let Some(c) = worst_image(&judged, &pairs_of, &alive)
             .or_else(|| worst_group(&judged, &pairs_of, &alive))
         else {
@@ -192,9 +227,88 @@ pub fn contradicted_images(
                 contradicting_matches: c.counts.contradicting_matches,
                 contradicting_pairs: c.counts.contradicting_pairs,
                 group: group.clone(),
+                reason: RemovalReason::Contradicted,
+                observations: observations[id],
             });
         }
     }
+}
+
+/// The images of `rec` with fewer than [`MIN_OBSERVATIONS`] shared observations, in
+/// the order they are removed (the fewest first, counted again after each; pair counts
+/// are not taken). Run on the refined model: its rounds drop the observations that do
+/// not fit, and an image can be left below the minimum. `rec` is not changed.
+pub fn unsupported_images(rec: &Reconstruction) -> Vec<RemovedImage> {
+    let mut alive: BTreeSet<u32> = rec.images.keys().copied().collect();
+    let mut out = Vec::new();
+    while let Some((id, n)) = least_supported(&shared_observations(rec, &alive)) {
+        alive.remove(&id);
+        out.push(unsupported(rec, id, n, Counts::default()));
+    }
+    out
+}
+
+/// The image with fewest shared observations when below [`MIN_OBSERVATIONS`] (the
+/// smaller id on a tie).
+fn least_supported(observations: &BTreeMap<u32, usize>) -> Option<(u32, usize)> {
+    observations
+        .iter()
+        .filter(|(_, &n)| n < MIN_OBSERVATIONS)
+        .min_by_key(|(&id, &n)| (n, id))
+        .map(|(&id, &n)| (id, n))
+}
+
+fn unsupported(rec: &Reconstruction, id: u32, observations: usize, c: Counts) -> RemovedImage {
+    RemovedImage {
+        image_id: id,
+        name: rec.images[&id].name.clone(),
+        agreeing_matches: c.agreeing_matches,
+        agreeing_pairs: c.agreeing_pairs,
+        contradicting_matches: c.contradicting_matches,
+        contradicting_pairs: c.contradicting_pairs,
+        group: vec![rec.images[&id].name.clone()],
+        reason: RemovalReason::TooFewObservations,
+        observations,
+    }
+}
+
+/// Per image of `alive`, its observations of 3D points that at least one other image
+/// of `alive` observes too.
+fn shared_observations(rec: &Reconstruction, alive: &BTreeSet<u32>) -> BTreeMap<u32, usize> {
+    let mut out: BTreeMap<u32, usize> = alive.iter().map(|&id| (id, 0)).collect();
+    let mut seen: Vec<u32> = Vec::new();
+    for point in rec.points3d.values() {
+        seen.clear();
+        seen.extend(
+            point
+                .track
+                .iter()
+                .map(|t| t.image_id)
+                .filter(|id| alive.contains(id)),
+        );
+        let first = seen.first().copied();
+        if seen.iter().all(|&id| Some(id) == first) {
+            continue;
+        }
+        for id in &seen {
+            *out.get_mut(id).expect("alive") += 1;
+        }
+    }
+    out
+}
+
+/// The counts of image `id` over its pairs with images of `alive`.
+fn image_counts(
+    judged: &[Judged],
+    pairs_of: &BTreeMap<u32, Vec<usize>>,
+    alive: &BTreeSet<u32>,
+    id: u32,
+) -> Counts {
+    let mut counts = Counts::default();
+    for (_, p) in live_pairs(judged, pairs_of, alive, id) {
+        counts.add(p);
+    }
+    counts
 }
 
 /// The pairs of `id` whose other image is alive.
@@ -223,10 +337,7 @@ fn worst_image(
 ) -> Option<Candidate> {
     let mut worst: Option<Candidate> = None;
     for &id in alive {
-        let mut counts = Counts::default();
-        for (_, p) in live_pairs(judged, pairs_of, alive, id) {
-            counts.add(p);
-        }
+        let counts = image_counts(judged, pairs_of, alive, id);
         let c = Candidate {
             images: vec![id],
             counts,
@@ -494,6 +605,53 @@ mod tests {
             vec![a],
             "A is outvoted once B's pair contradicts it too"
         );
+    }
+
+    #[test]
+    fn an_image_left_with_fewer_observations_than_the_mapper_registers_on_is_removed() {
+        let scene = scene();
+        let (geometries, keypoints) = inputs(&scene);
+        let mut rec = scene.reconstruction.clone();
+        let id = *rec.images.keys().nth(1).unwrap();
+        // Keep MIN_OBSERVATIONS - 1 of its observations, in points others see too.
+        let mut kept = 0;
+        for point in rec.points3d.values_mut() {
+            if point.track.iter().any(|t| t.image_id == id) {
+                if kept < MIN_OBSERVATIONS - 1 && point.track.len() >= 3 {
+                    kept += 1;
+                } else {
+                    point.track.retain(|t| t.image_id != id);
+                }
+            }
+        }
+        assert_eq!(kept, MIN_OBSERVATIONS - 1);
+        let late = unsupported_images(&rec);
+        assert_eq!(late.len(), 1, "{late:?}");
+        assert_eq!(
+            (late[0].image_id, late[0].observations, late[0].reason),
+            (id, MIN_OBSERVATIONS - 1, RemovalReason::TooFewObservations)
+        );
+        // The check before the rounds removes it first, and nothing else: its pose is
+        // right, so no pair contradicts anything.
+        let removed =
+            contradicted_images(&rec, &geometries, &keypoints, DEFAULT_MAX_ERROR_PX).unwrap();
+        assert_eq!(removed.len(), 1, "{removed:?}");
+        assert_eq!(removed[0].image_id, id);
+        assert_eq!(removed[0].reason, RemovalReason::TooFewObservations);
+        // One more observation and it stays.
+        let mut rec = scene.reconstruction.clone();
+        let mut kept = 0;
+        for point in rec.points3d.values_mut() {
+            if point.track.iter().any(|t| t.image_id == id) {
+                if kept < MIN_OBSERVATIONS && point.track.len() >= 3 {
+                    kept += 1;
+                } else {
+                    point.track.retain(|t| t.image_id != id);
+                }
+            }
+        }
+        assert_eq!(kept, MIN_OBSERVATIONS);
+        assert!(unsupported_images(&rec).is_empty());
     }
 
     #[test]

@@ -20,7 +20,10 @@ use crate::colmap::database::{Database, DatabaseError, Keypoints};
 use crate::colmap::model::{read_model, write_model, ModelError, ModelFormat};
 use crate::util::fs::{write_file_atomically, FsError};
 
-use super::image_check::{contradicted_images, remove_images, RemovedImage};
+use super::image_check::{
+    contradicted_images, remove_images, unsupported_images, RemovalReason, RemovedImage,
+    MIN_OBSERVATIONS,
+};
 use super::inputs::{check_image_sizes, check_inputs, same_path, InputError};
 use super::intrinsics::choose_intrinsics;
 pub use super::intrinsics::IntrinsicsMode;
@@ -163,7 +166,8 @@ pub fn run_refine_job(
     })?;
     let db = Database::open_read_only(&options.database_path)?;
     let keypoints = check_inputs(&rec, &db, &options.image_path)?;
-    let removed_images = match options.image_check_max_error_px {
+    let registered = rec.images.len();
+    let mut removed_images = match options.image_check_max_error_px {
         Some(max_error_px) => {
             check_images(options, &db, &keypoints, &mut rec, max_error_px, &*progress)?
         }
@@ -216,6 +220,15 @@ pub fn run_refine_job(
         progress(line)
     })
     .map_err(RefineJobError::Refine)?;
+    if options.image_check_max_error_px.is_some() {
+        remove_unsupported(
+            options,
+            &mut rec,
+            registered,
+            &mut removed_images,
+            &*progress,
+        )?;
+    }
     report.intrinsics = decision;
     report.removed_images = removed_images;
     write_model(
@@ -237,6 +250,59 @@ pub fn run_refine_job(
         })?;
     }
     Ok(report)
+}
+
+/// Fails unless the images kept after `removed` of `registered` went are a majority of
+/// the model, and at least two.
+fn majority_left(
+    options: &RefineJobOptions,
+    registered: usize,
+    removed: usize,
+) -> Result<(), RefineJobError> {
+    // Each group removed is a minority of what is left, but the images kept must also
+    // be a majority of the model: otherwise the images that judged the others are
+    // no more than the ones they removed, and the model as a whole is not supported.
+    if registered - removed < 2 || 2 * removed >= registered {
+        return Err(RefineJobError::NothingLeft {
+            model: options.input_path.clone(),
+            database: options.database_path.clone(),
+            removed,
+            registered,
+        });
+    }
+    Ok(())
+}
+
+/// After the rounds: removes the images left with fewer than the mapper's minimum of
+/// observations ([`unsupported_images`]), one progress line each, under the same
+/// majority rule as the check before the rounds.
+fn remove_unsupported(
+    options: &RefineJobOptions,
+    rec: &mut crate::colmap::Reconstruction,
+    registered: usize,
+    removed: &mut Vec<RemovedImage>,
+    progress: &(dyn Fn(&str) + Send + Sync),
+) -> Result<(), RefineJobError> {
+    let late = unsupported_images(rec);
+    if late.is_empty() {
+        return Ok(());
+    }
+    for r in &late {
+        progress(&format!(
+            "image check: removed {} after the rounds: it keeps only {} observations shared with other images (the mapper registers an image on at least {MIN_OBSERVATIONS})",
+            r.name, r.observations
+        ));
+    }
+    removed.extend(late.iter().cloned());
+    majority_left(options, registered, removed.len())?;
+    let ids: BTreeSet<u32> = late.iter().map(|r| r.image_id).collect();
+    remove_images(rec, &ids);
+    progress(&format!(
+        "image check: {} of {registered} images removed in all, {} kept",
+        removed.len(),
+        rec.images.len()
+    ));
+    Ok(())
 }
 
 /// Runs the image check on `rec` and removes what it finds, one progress line per
@@ -280,6 +346,13 @@ fn check_images(
         if r.group.first() != Some(&r.name) {
             continue;
         }
+        if r.reason == RemovalReason::TooFewObservations {
+            progress(&format!(
+                "image check: removed {}: it shares only {} observations with the images left (the mapper registers an image on at least {MIN_OBSERVATIONS})",
+                r.name, r.observations
+            ));
+            continue;
+        }
         let (what, whose, agree) = if r.group.len() == 1 {
             (r.name.clone(), "pose contradicts", "agrees")
         } else {
@@ -294,17 +367,7 @@ fn check_images(
             r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
         ));
     }
-    // Each group removed is a minority of what is left, but the images kept must also
-    // be a majority of the model: otherwise the images that judged the others are
-    // no more than the ones they removed, and the model as a whole is not supported.
-    if registered - removed.len() < 2 || 2 * removed.len() >= registered {
-        return Err(RefineJobError::NothingLeft {
-            model: options.input_path.clone(),
-            database: options.database_path.clone(),
-            removed: removed.len(),
-            registered,
-        });
-    }
+    majority_left(options, registered, removed.len())?;
     let ids: BTreeSet<u32> = removed.iter().map(|r| r.image_id).collect();
     remove_images(rec, &ids);
     progress(&format!(
