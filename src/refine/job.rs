@@ -130,7 +130,7 @@ pub enum RefineJobError {
         #[source]
         source: PairCheckError,
     },
-    #[error("{}: the verified pairs of {} contradict the poses of {removed} of its {registered} images; the rest is no majority of the model (or fewer than two images), so no model is written (--image_check 0 keeps them)", model.display(), database.display())]
+    #[error("{}: the image check removes {removed} of its {registered} images (the verified pairs of {} contradict them, or too few observations are left); the rest is no majority of the model (or fewer than two images), so no model is written (--image_check 0 keeps them)", model.display(), database.display())]
     NothingLeft {
         model: PathBuf,
         database: PathBuf,
