@@ -116,17 +116,7 @@ impl Counts {
         let total = self.agreeing_matches + self.contradicting_matches;
         self.contradicting_matches as f64 / total.max(1) as f64
     }
-}
 
-/// One judged pair: its images, its verified matches and whether it agrees.
-#[derive(Debug, Clone, Copy)]
-struct Judged {
-    ids: (u32, u32),
-    matches: usize,
-    agrees: bool,
-}
-
-impl Counts {
     fn add(&mut self, p: &Judged) {
         if p.agrees {
             self.agreeing_matches += p.matches;
@@ -146,6 +136,14 @@ impl Counts {
             self.contradicting_pairs -= 1;
         }
     }
+}
+
+/// One judged pair: its images, its verified matches and whether it agrees.
+#[derive(Debug, Clone, Copy)]
+struct Judged {
+    ids: (u32, u32),
+    matches: usize,
+    agrees: bool,
 }
 
 /// A set of images to remove with the counts over the pairs across its boundary.
@@ -204,7 +202,15 @@ pub fn contradicted_images(
         if let Some((id, n)) = least_supported(&observations) {
             let counts = image_counts(&judged, &pairs_of, &alive, id);
             alive.remove(&id);
-            out.push(unsupported(rec, id, n, counts));
+            let group = vec![rec.images[&id].name.clone()];
+            out.push(removal(
+                rec,
+                id,
+                counts,
+                group,
+                RemovalReason::TooFewObservations,
+                n,
+            ));
             continue;
         }
         let Some(c) = worst_image(&judged, &pairs_of, &alive)
@@ -217,19 +223,16 @@ pub fn contradicted_images(
             .iter()
             .map(|id| rec.images[id].name.clone())
             .collect();
-        for id in &c.images {
-            alive.remove(id);
-            out.push(RemovedImage {
-                image_id: *id,
-                name: rec.images[id].name.clone(),
-                agreeing_matches: c.counts.agreeing_matches,
-                agreeing_pairs: c.counts.agreeing_pairs,
-                contradicting_matches: c.counts.contradicting_matches,
-                contradicting_pairs: c.counts.contradicting_pairs,
-                group: group.clone(),
-                reason: RemovalReason::Contradicted,
-                observations: observations[id],
-            });
+        for &id in &c.images {
+            alive.remove(&id);
+            out.push(removal(
+                rec,
+                id,
+                c.counts,
+                group.clone(),
+                RemovalReason::Contradicted,
+                observations[&id],
+            ));
         }
     }
 }
@@ -243,7 +246,15 @@ pub fn unsupported_images(rec: &Reconstruction) -> Vec<RemovedImage> {
     let mut out = Vec::new();
     while let Some((id, n)) = least_supported(&shared_observations(rec, &alive)) {
         alive.remove(&id);
-        out.push(unsupported(rec, id, n, Counts::default()));
+        let group = vec![rec.images[&id].name.clone()];
+        out.push(removal(
+            rec,
+            id,
+            Counts::default(),
+            group,
+            RemovalReason::TooFewObservations,
+            n,
+        ));
     }
     out
 }
@@ -258,7 +269,15 @@ fn least_supported(observations: &BTreeMap<u32, usize>) -> Option<(u32, usize)> 
         .map(|(&id, &n)| (id, n))
 }
 
-fn unsupported(rec: &Reconstruction, id: u32, observations: usize, c: Counts) -> RemovedImage {
+/// The record of image `id` removed with `group` for `reason`.
+fn removal(
+    rec: &Reconstruction,
+    id: u32,
+    c: Counts,
+    group: Vec<String>,
+    reason: RemovalReason,
+    observations: usize,
+) -> RemovedImage {
     RemovedImage {
         image_id: id,
         name: rec.images[&id].name.clone(),
@@ -266,8 +285,8 @@ fn unsupported(rec: &Reconstruction, id: u32, observations: usize, c: Counts) ->
         agreeing_pairs: c.agreeing_pairs,
         contradicting_matches: c.contradicting_matches,
         contradicting_pairs: c.contradicting_pairs,
-        group: vec![rec.images[&id].name.clone()],
-        reason: RemovalReason::TooFewObservations,
+        group,
+        reason,
         observations,
     }
 }

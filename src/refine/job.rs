@@ -294,11 +294,34 @@ fn remove_unsupported(
         ));
     }
     removed.extend(late.iter().cloned());
+    remove_under_majority(
+        options,
+        rec,
+        registered,
+        removed,
+        &late,
+        "removed in all",
+        progress,
+    )
+}
+
+/// Removes `now` from `rec` when the images kept after all of `removed` (which holds
+/// `now`) went are still a majority of the `registered` ([`majority_left`]), then one
+/// progress line with the counts.
+fn remove_under_majority(
+    options: &RefineJobOptions,
+    rec: &mut crate::colmap::Reconstruction,
+    registered: usize,
+    removed: &[RemovedImage],
+    now: &[RemovedImage],
+    wording: &str,
+    progress: &(dyn Fn(&str) + Send + Sync),
+) -> Result<(), RefineJobError> {
     majority_left(options, registered, removed.len())?;
-    let ids: BTreeSet<u32> = late.iter().map(|r| r.image_id).collect();
+    let ids: BTreeSet<u32> = now.iter().map(|r| r.image_id).collect();
     remove_images(rec, &ids);
     progress(&format!(
-        "image check: {} of {registered} images removed in all, {} kept",
+        "image check: {} of {registered} images {wording}, {} kept",
         removed.len(),
         rec.images.len()
     ));
@@ -367,14 +390,9 @@ fn check_images(
             r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
         ));
     }
-    majority_left(options, registered, removed.len())?;
-    let ids: BTreeSet<u32> = removed.iter().map(|r| r.image_id).collect();
-    remove_images(rec, &ids);
-    progress(&format!(
-        "image check: {} of {registered} images removed, {} kept",
-        removed.len(),
-        rec.images.len()
-    ));
+    remove_under_majority(
+        options, rec, registered, &removed, &removed, "removed", progress,
+    )?;
     Ok(removed)
 }
 
