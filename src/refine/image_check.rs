@@ -34,11 +34,15 @@
 //!   most of its images agree on. Of the candidates, the largest share of contradicting
 //!   matches goes first (ties: the smaller group, more contradicting matches, then the
 //!   smaller first image id).
-//! - An image with fewer than [`MIN_OBSERVATIONS`] observations of 3D points another
-//!   image left observes is removed first, whenever that happens (in the mapper's
-//!   output, or after its partners went): the mapper needs as many to register an
-//!   image, so nothing left supports its pose. The fewest first, then counted again.
-//!   The job applies the same rule to the refined model ([`unsupported_images`]).
+//! - An image with fewer than [`MIN_OBSERVATIONS`] observations of 3D points that
+//!   [`OTHER_OBSERVERS`] other images left observe is removed first, whenever that
+//!   happens (in the mapper's output, or after its partners went): only such a point
+//!   is placed without the image (a point of a two-view track is triangulated from the
+//!   image's own ray and moves with its pose), and the mapper needs as many 2D–3D
+//!   inliers to points triangulated without an image to register it. So an image kept
+//!   could be registered again, by the mapper's rule, from the model without it. The
+//!   fewest first, then counted again. The job applies the same rule to the refined
+//!   model ([`unsupported_images`]).
 //! - The images kept must stay a majority of the model: when half of its images or
 //!   more go, the job writes nothing (`super::job`), since the images that judged the
 //!   others are then no more than those they removed.
@@ -75,8 +79,8 @@ pub struct RemovedImage {
     pub group: Vec<String>,
     /// Why it went.
     pub reason: RemovalReason,
-    /// Its observations of 3D points that another image left also observes, when it
-    /// went.
+    /// Its observations of 3D points that [`OTHER_OBSERVERS`] other images left
+    /// observe too, when it went.
     pub observations: usize,
 }
 
@@ -86,17 +90,23 @@ pub struct RemovedImage {
 pub enum RemovalReason {
     /// Its verified pairs (or its group's, across the boundary) contradict its pose.
     Contradicted,
-    /// Fewer than [`MIN_OBSERVATIONS`] of its observations are shared with the images
-    /// left: the mapper would not have registered it on that.
+    /// Fewer than [`MIN_OBSERVATIONS`] of its observations are of points that
+    /// [`OTHER_OBSERVERS`] images left see: the mapper would not register it on that.
     TooFewObservations,
 }
 
-/// Fewest observations of 3D points shared with other images an image keeps:
-/// COLMAP's `Mapper.abs_pose_min_num_inliers` (30), the 2D–3D inliers its mapper
-/// needs to register an image at all. An image below it after its partners went, or
-/// already in the mapper's output (its observations filtered after registration), has
-/// a pose nothing in the model supports any more.
+/// Fewest observations of 3D points placed without it an image keeps: COLMAP's
+/// `Mapper.abs_pose_min_num_inliers` (30), the 2D–3D inliers its mapper needs to
+/// register an image at all. An image below it after its partners went, or already in
+/// the mapper's output (its observations filtered after registration), has a pose
+/// nothing in the model supports any more.
 pub const MIN_OBSERVATIONS: usize = 30;
+
+/// Other images that must observe a 3D point for the point to support an image's
+/// pose: two rays fix a point, so with two other observers the point's place does not
+/// depend on the image (with one, the image's own ray places it and any pose that
+/// satisfies the pair's epipolar geometry fits it).
+pub const OTHER_OBSERVERS: usize = 2;
 
 #[derive(Debug, Default, Clone, Copy)]
 struct Counts {
@@ -291,8 +301,8 @@ fn removal(
     }
 }
 
-/// Per image of `alive`, its observations of 3D points that at least one other image
-/// of `alive` observes too.
+/// Per image of `alive`, its observations of 3D points that at least
+/// [`OTHER_OBSERVERS`] other images of `alive` observe too.
 fn shared_observations(rec: &Reconstruction, alive: &BTreeSet<u32>) -> BTreeMap<u32, usize> {
     let mut out: BTreeMap<u32, usize> = alive.iter().map(|&id| (id, 0)).collect();
     let mut seen: Vec<u32> = Vec::new();
@@ -305,8 +315,10 @@ fn shared_observations(rec: &Reconstruction, alive: &BTreeSet<u32>) -> BTreeMap<
                 .map(|t| t.image_id)
                 .filter(|id| alive.contains(id)),
         );
-        let first = seen.first().copied();
-        if seen.iter().all(|&id| Some(id) == first) {
+        // An image that observes a point twice counts it once.
+        seen.sort_unstable();
+        seen.dedup();
+        if seen.len() < OTHER_OBSERVERS + 1 {
             continue;
         }
         for id in &seen {
@@ -671,6 +683,46 @@ mod tests {
         }
         assert_eq!(kept, MIN_OBSERVATIONS);
         assert!(unsupported_images(&rec).is_empty());
+    }
+
+    #[test]
+    fn observations_of_points_only_one_other_image_sees_do_not_support_a_pose() {
+        let scene = scene();
+        let mut rec = scene.reconstruction.clone();
+        let id = *rec.images.keys().nth(1).unwrap();
+        // MIN_OBSERVATIONS - 1 observations of points two other images see, and every
+        // other point of the image cut down to the image and one partner: at least
+        // twice the minimum in all, the image goes. (Cutting tracks can leave a partner
+        // below the minimum too; that is not what is tested here.)
+        let (mut pinned, mut two_view) = (0, 0);
+        for point in rec.points3d.values_mut() {
+            if !point.track.iter().any(|t| t.image_id == id) {
+                continue;
+            }
+            let others: BTreeSet<u32> = point
+                .track
+                .iter()
+                .map(|t| t.image_id)
+                .filter(|&i| i != id)
+                .collect();
+            if pinned < MIN_OBSERVATIONS - 1 && others.len() >= OTHER_OBSERVERS {
+                pinned += 1;
+                continue;
+            }
+            let partner = *others.iter().next().unwrap();
+            point
+                .track
+                .retain(|t| t.image_id == id || t.image_id == partner);
+            two_view += 1;
+        }
+        assert_eq!(pinned, MIN_OBSERVATIONS - 1);
+        assert!(two_view >= 2 * MIN_OBSERVATIONS, "{two_view}");
+        let late = unsupported_images(&rec);
+        assert!(
+            late.iter()
+                .any(|r| r.image_id == id && r.observations == MIN_OBSERVATIONS - 1),
+            "{late:?}"
+        );
     }
 
     #[test]

@@ -22,7 +22,7 @@ use crate::util::fs::{write_file_atomically, FsError};
 
 use super::image_check::{
     contradicted_images, remove_images, unsupported_images, RemovalReason, RemovedImage,
-    MIN_OBSERVATIONS,
+    MIN_OBSERVATIONS, OTHER_OBSERVERS,
 };
 use super::inputs::{check_image_sizes, check_inputs, same_path, InputError};
 use super::intrinsics::choose_intrinsics;
@@ -289,7 +289,7 @@ fn remove_unsupported(
     }
     for r in &late {
         progress(&format!(
-            "image check: removed {} after the rounds: it keeps only {} observations shared with other images (the mapper registers an image on at least {MIN_OBSERVATIONS})",
+            "image check: removed {} after the rounds: only {} of its observations are of points {OTHER_OBSERVERS} other images see (the mapper registers an image on at least {MIN_OBSERVATIONS})",
             r.name, r.observations
         ));
     }
@@ -371,7 +371,7 @@ fn check_images(
         }
         if r.reason == RemovalReason::TooFewObservations {
             progress(&format!(
-                "image check: removed {}: it shares only {} observations with the images left (the mapper registers an image on at least {MIN_OBSERVATIONS})",
+                "image check: removed {}: only {} of its observations are of points {OTHER_OBSERVERS} other images left see (the mapper registers an image on at least {MIN_OBSERVATIONS})",
                 r.name, r.observations
             ));
             continue;
