@@ -41,7 +41,8 @@
 //!   image's own ray and moves with its pose), and the mapper needs as many 2D–3D
 //!   inliers to points triangulated without an image to register it. So an image kept
 //!   could be registered again, by the mapper's rule, from the model without it. The
-//!   fewest first, then counted again. The job applies the same rule to the refined
+//!   fewest first, then counted again. Not in a model of two images, where no point is
+//!   placed without either. The job applies the same rule to the refined
 //!   model ([`unsupported_images`]).
 //! - The images kept must stay a majority of the model: when half of its images or
 //!   more go, the job writes nothing (`super::job`), since the images that judged the
@@ -270,8 +271,13 @@ pub fn unsupported_images(rec: &Reconstruction) -> Vec<RemovedImage> {
 }
 
 /// The image with fewest shared observations when below [`MIN_OBSERVATIONS`] (the
-/// smaller id on a tie).
+/// smaller id on a tie). None in a model of [`OTHER_OBSERVERS`] images or fewer: no
+/// point there is placed without each image (a two-image model is its pair's
+/// relative pose), so the rule does not apply.
 fn least_supported(observations: &BTreeMap<u32, usize>) -> Option<(u32, usize)> {
+    if observations.len() <= OTHER_OBSERVERS {
+        return None;
+    }
     observations
         .iter()
         .filter(|(_, &n)| n < MIN_OBSERVATIONS)
@@ -723,6 +729,37 @@ mod tests {
                 .any(|r| r.image_id == id && r.observations == MIN_OBSERVATIONS - 1),
             "{late:?}"
         );
+    }
+
+    #[test]
+    fn a_two_image_model_keeps_both_images() {
+        let scene = scene();
+        let (geometries, keypoints) = inputs(&scene);
+        let mut rec = scene.reconstruction.clone();
+        let ids: Vec<u32> = rec.images.keys().copied().collect();
+        // The two images sharing most points, and nothing else.
+        let shared = |a: u32, b: u32| {
+            rec.points3d
+                .values()
+                .filter(|p| {
+                    p.track.iter().any(|t| t.image_id == a)
+                        && p.track.iter().any(|t| t.image_id == b)
+                })
+                .count()
+        };
+        let (a, b) = ids
+            .iter()
+            .flat_map(|&a| ids.iter().filter(move |&&b| b > a).map(move |&b| (a, b)))
+            .max_by_key(|&(a, b)| shared(a, b))
+            .unwrap();
+        assert!(shared(a, b) >= MIN_OBSERVATIONS);
+        let others: BTreeSet<u32> = ids.iter().copied().filter(|&i| i != a && i != b).collect();
+        remove_images(&mut rec, &others);
+        assert_eq!(rec.images.len(), 2);
+        assert!(unsupported_images(&rec).is_empty());
+        let removed =
+            contradicted_images(&rec, &geometries, &keypoints, DEFAULT_MAX_ERROR_PX).unwrap();
+        assert!(removed.is_empty(), "{removed:?}");
     }
 
     #[test]
