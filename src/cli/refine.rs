@@ -55,8 +55,9 @@ wrong together. Each removed image is named on stderr and in --stats_path (key
 \"removed_images\", with its \"group\" and \"reason\"). An image with fewer than 30
 observations of points that two other images left observe (points placed without it:
 what COLMAP's mapper registers an image on) goes too, before the rounds and again after
-them. When half of the model's images or more are removed, or fewer than two are left, no model is written (exit 2): the model has no
-majority its verified pairs agree with.
+them. When half of the model's images or more are removed, or fewer than two are
+left, no model is written (exit 2): the model has no majority its verified pairs agree
+with.
 Track refinement (--track_refinement patch) first moves every track's observations to
 sub-pixel agreement with a reference view by patch matching in the full-resolution
 images of --image_path (before round 1, or before every round with
