@@ -189,7 +189,8 @@ impl TopView {
 /// cameras_top.png: one panel per run (left SIFT, right tiepoint refined), north up:
 /// building footprints grey, GT aerial centres blue circles, GT ground centres green
 /// circles, each registered camera's aligned estimate a red cross with its error
-/// vector in orange, magnified so that the largest is 60 px (the factor is returned).
+/// vector in orange, magnified so that the largest is 60 px (the factor is returned;
+/// NaN when no panel has a registered image).
 pub fn draw_top_view(
     out: &Path,
     scene: &RenderScene,
@@ -237,7 +238,13 @@ pub fn draw_top_view(
     }
     canvas.set_clip(None);
     canvas.save_png(out)?;
-    Ok(magnification)
+    // No panel with a registered image draws no vector: no factor to report.
+    let drawn = runs.iter().any(|r| {
+        r.evaluated
+            .as_ref()
+            .is_some_and(|e| !e.report.images.is_empty())
+    });
+    Ok(if drawn { magnification } else { f64::NAN })
 }
 
 /// Panel `k` of the top view: frame, footprints, GT centres, estimates and errors.
@@ -328,10 +335,14 @@ fn draw_top_label(
     let x0 = i64::from(k as u32 * (panel + view.gap));
     canvas.set_clip(Some([x0, 0, x0 + i64::from(panel), i64::from(panel)]));
     let registered = run.evaluated.as_ref().map_or(0, |e| e.model.images.len());
-    let line2 = format!(
-        "{registered}/{} registered, errors x{magnification:.2}",
-        scene.cameras.len()
-    );
+    let line2 = if registered == 0 {
+        format!("0/{} registered", scene.cameras.len())
+    } else {
+        format!(
+            "{registered}/{} registered, errors x{magnification:.2}",
+            scene.cameras.len()
+        )
+    };
     let w = 6 * 2 * run.label.len().max(line2.len()) as i64;
     canvas.fill_rect(x0 + 4, 4, x0 + 12 + w, 42, [255, 255, 255]);
     canvas.text(x0 + 8, 8, run.label, 2, [0, 0, 0]);

@@ -222,14 +222,20 @@ impl DemoReport<'_> {
             )),
             None => md.push_str("`matches.png`: not drawn (no aerial-ground pair in the tiepoint database).\n\n"),
         }
+        let vectors = if self.magnification.is_finite() {
+            format!(
+                "orange: the position error vector magnified {:.2}x (both panels)",
+                self.magnification
+            )
+        } else {
+            "no error vectors (neither panel has a model)".to_string()
+        };
         md.push_str(&format!(
             "![cameras](cameras_top.png)\n\n`cameras_top.png`: top view, north up. Left: COLMAP SIFT; \
              right: tiepoint (refined). Grey: building footprints. Blue circles: ground truth aerial \
              camera centres; green circles: ground truth street-level centres; red crosses: estimated \
-             centres after the similarity alignment; orange: the position error vector magnified \
-             {:.2}x (both panels). A circle without a cross is an image the method did \
-             not register.\n",
-            self.magnification
+             centres after the similarity alignment; {vectors}. A circle without a cross is an image \
+             the method did not register.\n"
         ));
         md
     }
