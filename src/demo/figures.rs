@@ -221,8 +221,10 @@ pub fn draw_top_view(
     };
     // One magnification for all panels: the largest error vector is 60 px long.
     let mut max_err: f64 = 1e-9;
+    let mut drawn = false;
     for run in runs {
         if let Some(e) = &run.evaluated {
+            drawn |= !e.report.images.is_empty();
             for im in &e.report.images {
                 max_err = max_err.max(im.position_error);
             }
@@ -239,11 +241,6 @@ pub fn draw_top_view(
     canvas.set_clip(None);
     canvas.save_png(out)?;
     // No panel with a registered image draws no vector: no factor to report.
-    let drawn = runs.iter().any(|r| {
-        r.evaluated
-            .as_ref()
-            .is_some_and(|e| !e.report.images.is_empty())
-    });
     Ok(if drawn { magnification } else { f64::NAN })
 }
 

@@ -213,15 +213,7 @@ pub fn contradicted_images(
         if let Some((id, n)) = least_supported(&observations) {
             let counts = image_counts(&judged, &pairs_of, &alive, id);
             alive.remove(&id);
-            let group = vec![rec.images[&id].name.clone()];
-            out.push(removal(
-                rec,
-                id,
-                counts,
-                group,
-                RemovalReason::TooFewObservations,
-                n,
-            ));
+            out.push(unsupported(rec, id, counts, n));
             continue;
         }
         let Some(c) = worst_image(&judged, &pairs_of, &alive)
@@ -257,15 +249,7 @@ pub fn unsupported_images(rec: &Reconstruction) -> Vec<RemovedImage> {
     let mut out = Vec::new();
     while let Some((id, n)) = least_supported(&shared_observations(rec, &alive)) {
         alive.remove(&id);
-        let group = vec![rec.images[&id].name.clone()];
-        out.push(removal(
-            rec,
-            id,
-            Counts::default(),
-            group,
-            RemovalReason::TooFewObservations,
-            n,
-        ));
+        out.push(unsupported(rec, id, Counts::default(), n));
     }
     out
 }
@@ -283,6 +267,19 @@ fn least_supported(observations: &BTreeMap<u32, usize>) -> Option<(u32, usize)> 
         .filter(|(_, &n)| n < MIN_OBSERVATIONS)
         .min_by_key(|(&id, &n)| (n, id))
         .map(|(&id, &n)| (id, n))
+}
+
+/// The record of image `id` removed alone for too few observations (`observations`).
+fn unsupported(rec: &Reconstruction, id: u32, c: Counts, observations: usize) -> RemovedImage {
+    let group = vec![rec.images[&id].name.clone()];
+    removal(
+        rec,
+        id,
+        c,
+        group,
+        RemovalReason::TooFewObservations,
+        observations,
+    )
 }
 
 /// The record of image `id` removed with `group` for `reason`.
