@@ -10,7 +10,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::Context;
 use tiepoint::matcher::coarse::{CoarseMatch, CoarseOptions};
 use tiepoint::matcher::device::{self, Device};
 use tiepoint::matcher::features::{Extractor, FeatureCache, ImageSource};
@@ -19,6 +18,10 @@ use tiepoint::matcher::network::StateDict;
 use tiepoint::matcher::scoring::geometric_score;
 use tiepoint::matcher::store::MatchStore;
 use tiepoint::util::image_files::find_images;
+
+#[path = "common/scale_searched.rs"]
+mod scale_searched;
+use scale_searched::scale_searched_pairs;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -45,25 +48,12 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let extractor = Extractor::new(device.backend(), sources, Some(&cache as &dyn FeatureCache));
     let opts = CoarseOptions::default();
-    let mut files: Vec<_> = std::fs::read_dir(Path::new(store).join("pairs"))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    files.sort();
-    for f in files {
-        let j: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(&f).with_context(|| f.display().to_string())?,
-        )?;
-        let full: Vec<u64> = j["scale_scores"]
-            .as_array()
-            .map(|a| a.iter().filter_map(|v| v.as_u64()).collect())
-            .unwrap_or_default();
-        if full.len() != 3 || j["rotation_of_image2_deg"].as_f64() != Some(0.0) {
+    for p in scale_searched_pairs(Path::new(store), &names)? {
+        let (j, a, b, full) = (&p.record, p.a, p.b, &p.scores);
+        if j["rotation_of_image2_deg"].as_f64() != Some(0.0) {
             continue;
         }
-        let (n1, n2) = (j["image1"].as_str().unwrap(), j["image2"].as_str().unwrap());
-        let a = names.iter().position(|n| n == n1).context("image1")?;
-        let b = names.iter().position(|n| n == n2).context("image2")?;
+        let (n1, n2) = (names[a].as_str(), names[b].as_str());
         let fa = extractor.features_scaled(a, 1440, 1, 0)?;
         let fb = extractor.features_scaled(b, 1440, 1, 0)?;
         let m = extractor

@@ -7,7 +7,6 @@
 //! Usage: `cargo run --release --example scale_direction -- IMAGES STORE SIZE`.
 use std::path::Path;
 
-use anyhow::Context;
 use tiepoint::matcher::coarse::CoarseOptions;
 use tiepoint::matcher::device::{self, Device};
 use tiepoint::matcher::features::{Extractor, ImageSource};
@@ -15,6 +14,10 @@ use tiepoint::matcher::network::xfeat::XFeat;
 use tiepoint::matcher::network::StateDict;
 use tiepoint::matcher::scoring::geometric_score;
 use tiepoint::util::image_files::find_images;
+
+#[path = "common/scale_searched.rs"]
+mod scale_searched;
+use scale_searched::scale_searched_pairs;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -33,25 +36,9 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let extractor = Extractor::new(device.backend(), sources, None);
     let opts = CoarseOptions::default();
-    let mut files: Vec<_> = std::fs::read_dir(Path::new(store).join("pairs"))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .collect();
-    files.sort();
-    for f in files {
-        let j: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(&f).with_context(|| f.display().to_string())?,
-        )?;
-        let full: Vec<u64> = j["scale_scores"]
-            .as_array()
-            .map(|a| a.iter().filter_map(|v| v.as_u64()).collect())
-            .unwrap_or_default();
-        if full.len() != 3 {
-            continue;
-        }
-        let (n1, n2) = (j["image1"].as_str().unwrap(), j["image2"].as_str().unwrap());
-        let a = names.iter().position(|n| n == n1).context("image1")?;
-        let b = names.iter().position(|n| n == n2).context("image2")?;
+    for p in scale_searched_pairs(Path::new(store), &names)? {
+        let (j, a, b, full) = (&p.record, p.a, p.b, &p.scores);
+        let (n1, n2) = (&names[a], &names[b]);
         let k = (j["rotation_of_image2_deg"].as_f64().unwrap_or(0.0) / 45.0).round() as u8 % 8;
         let score = |ua: u32, ub: u32| -> anyhow::Result<usize> {
             let fa = extractor.features_scaled(a, size, ua, 0)?;
