@@ -66,7 +66,8 @@ fn main() -> anyhow::Result<()> {
             let Some(uv) = cam.model.project(&cam.params, [xc.x, xc.y, xc.z]) else {
                 continue;
             };
-            if uv[0] < 0.0 || uv[1] < 0.0 || uv[0] >= cam.width as f64 || uv[1] >= cam.height as f64 {
+            if uv[0] < 0.0 || uv[1] < 0.0 || uv[0] >= cam.width as f64 || uv[1] >= cam.height as f64
+            {
                 continue;
             }
             let dj = x - centres[&j];
@@ -83,7 +84,10 @@ fn main() -> anyhow::Result<()> {
                 seen += 1;
             }
         }
-        let err = gt_err.get(&im.name).map(|e| format!("{e:.2}")).unwrap_or("-".into());
+        let err = gt_err
+            .get(&im.name)
+            .map(|e| format!("{e:.2}"))
+            .unwrap_or("-".into());
         println!(
             "{} own {} expected {} seen {} share {:.3} err {}",
             im.name,
