@@ -2,7 +2,9 @@
 //! (docs/decisions/192-image-check.md, "Tried: points an image should see"): per
 //! image, the model's points it should see by the model (in front, inside the frame,
 //! seen by two other images, one of them from within ANGLE degrees (default 30) at
-//! 0.5-2 times the distance) and the share of them it observes. With GT, each image's
+//! 0.5-2 times the distance) and the share of them it observes; and the flatness of
+//! the points it observes that two other images observe too (their smallest principal
+//! standard deviation over their median distance from it). With GT, each image's
 //! error by `trimmed_errors` (built beside this example) is printed too.
 //! Usage: `cargo run --release --example missing_points -- MODEL [GT|-] [ANGLE]`.
 use std::collections::BTreeMap;
@@ -44,11 +46,18 @@ fn main() -> anyhow::Result<()> {
     for (&j, im) in &rec.images {
         let cam = &rec.cameras[&im.camera_id];
         let (mut expected, mut seen, mut own) = (0usize, 0usize, 0usize);
+        let mut placed: Vec<Vector3<f64>> = Vec::new();
         for p in rec.points3d.values() {
             let x = Vector3::new(p.xyz[0], p.xyz[1], p.xyz[2]);
             let observed = p.track.iter().any(|t| t.image_id == j);
             if observed {
                 own += 1;
+                let mut ids: Vec<u32> = p.track.iter().map(|t| t.image_id).collect();
+                ids.sort_unstable();
+                ids.dedup();
+                if ids.len() >= 3 {
+                    placed.push(Vector3::new(p.xyz[0], p.xyz[1], p.xyz[2]));
+                }
             }
             let others: Vec<u32> = p
                 .track
@@ -84,17 +93,35 @@ fn main() -> anyhow::Result<()> {
                 seen += 1;
             }
         }
+        // Flatness of the points placed without the image: the spread off their best
+        // plane (smallest principal standard deviation) over their median distance.
+        let flat = if placed.len() >= 3 {
+            let n = placed.len() as f64;
+            let mean = placed.iter().sum::<Vector3<f64>>() / n;
+            let cov = placed
+                .iter()
+                .map(|x| (x - mean) * (x - mean).transpose())
+                .sum::<nalgebra::Matrix3<f64>>()
+                / n;
+            let low = cov.symmetric_eigenvalues().min().max(0.0).sqrt();
+            let mut d: Vec<f64> = placed.iter().map(|x| (x - centres[&j]).norm()).collect();
+            d.sort_by(f64::total_cmp);
+            low / d[d.len() / 2]
+        } else {
+            f64::NAN
+        };
         let err = gt_err
             .get(&im.name)
             .map(|e| format!("{e:.2}"))
             .unwrap_or("-".into());
         println!(
-            "{} own {} expected {} seen {} share {:.3} err {}",
+            "{} own {} expected {} seen {} share {:.3} flat {:.3} err {}",
             im.name,
             own,
             expected,
             seen,
             seen as f64 / expected.max(1) as f64,
+            flat,
             err
         );
     }

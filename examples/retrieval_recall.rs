@@ -1,9 +1,10 @@
 //! Recall of `--pairs retrieval:N` against the pairs that truly overlap
 //! (docs/decisions/191-retrieval-pairs.md).
 //!
-//! `counts DB SEED`: for every verified pair of DB (an exhaustive `tiepoint match` of
-//! the rendered city scene of SEED at 800x600), the matches correct by the scene's
-//! exact geometry (`eval::rendered_matches::gt_correct`) and all of them, one
+//! `counts DB SEED [SCENE W H]`: for every verified pair of DB (an exhaustive `tiepoint
+//! match` of the rendered city scene of SEED at 800x600, or of SCENE `city` or
+//! `city_large` at WxH), the matches correct by the scene's exact geometry
+//! (`eval::rendered_matches::gt_correct`) and all of them, one
 //! `image1 image2 correct inliers` line per pair.
 //!
 //! `recall IMAGES COUNTS MIN N[,N…] [STORE]`: the retrieval pairs of the images under
@@ -34,8 +35,8 @@ use tiepoint::synthetic::export::{SceneKind, SceneSpec};
 use tiepoint::synthetic::render::RenderScene;
 use tiepoint::util::image_files::find_images;
 
-fn counts(db_path: &str, seed: u64) -> anyhow::Result<()> {
-    let SceneSpec::City(options) = SceneSpec::scaled(SceneKind::City, 800, 600, seed) else {
+fn counts(db_path: &str, seed: u64, kind: SceneKind, (w, h): (u32, u32)) -> anyhow::Result<()> {
+    let SceneSpec::City(options) = SceneSpec::scaled(kind, w, h, seed) else {
         bail!("the city scene");
     };
     let scene = RenderScene::generate(&options)?;
@@ -179,7 +180,22 @@ fn recall(
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     match args.get(1).map(String::as_str) {
-        Some("counts") if args.len() == 4 => counts(&args[2], args[3].parse()?),
+        Some("counts") if args.len() == 4 => {
+            counts(&args[2], args[3].parse()?, SceneKind::City, (800, 600))
+        }
+        Some("counts") if args.len() == 7 => {
+            let kind = match args[4].as_str() {
+                "city" => SceneKind::City,
+                "city_large" => SceneKind::CityLarge,
+                other => bail!("scene {other}: city or city_large"),
+            };
+            counts(
+                &args[2],
+                args[3].parse()?,
+                kind,
+                (args[5].parse()?, args[6].parse()?),
+            )
+        }
         Some("recall") if args.len() >= 6 => recall(
             &args[2],
             &args[3],
@@ -188,7 +204,7 @@ fn main() -> anyhow::Result<()> {
             args.get(6).map(String::as_str),
         ),
         _ => bail!(
-            "usage: retrieval_recall counts DB SEED | recall IMAGES COUNTS MIN N[,N...] [STORE]"
+            "usage: retrieval_recall counts DB SEED [SCENE W H] | recall IMAGES COUNTS MIN N[,N...] [STORE]"
         ),
     }
 }
