@@ -1,5 +1,5 @@
 //! Trial of a missing-correspondence test for `tiepoint refine`'s image check
-//! (docs/decisions/192-image-check.md, "Tried: points an image should see"): per
+//! (docs/decisions/192-image-check.md, "Tried, not kept (continued)"): per
 //! image, the model's points it should see by the model (in front, inside the frame,
 //! seen by two other images, one of them from within ANGLE degrees (default 30) at
 //! 0.5-2 times the distance) and the share of them it observes; and the flatness of
@@ -16,7 +16,7 @@ use tiepoint::colmap::model::read_model;
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let rec = read_model(Path::new(&args[1]))?;
-    let angle: f64 = args.get(3).map(|a| a.parse().unwrap()).unwrap_or(30.0);
+    let angle: f64 = args.get(3).map(|a| a.parse()).transpose()?.unwrap_or(30.0);
     let gt_err: BTreeMap<String, f64> = if let Some(g) = args.get(2).filter(|g| *g != "-") {
         let beside = std::env::current_exe()?.with_file_name("trimmed_errors");
         let out = std::process::Command::new(beside)
