@@ -1,5 +1,5 @@
-//! `--pairs retrieval:N`, unions of pair specs, and `spatial:N` from EXIF GPS and from
-//! the database's pose priors.
+//! `--pairs retrieval:N` and `lowres:N`, unions of pair specs, and `spatial:N` from
+//! EXIF GPS and from the database's pose priors.
 //!
 //! The retrieval tests run the real XFeat weights on OpenCV's sample photographs
 //! (Debian package `opencv-doc`); the EXIF tests write their JPEGs here, the GPS block
@@ -122,6 +122,66 @@ fn a_turned_copy_is_retrieved_and_descriptors_are_deterministic() {
 }
 
 #[test]
+fn lowres_pairs_find_a_turned_copy_and_are_symmetric_and_deterministic() {
+    let Some(source) = opencv_images(&PHOTOS) else {
+        return;
+    };
+    let Some(device) = cpu_device() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let images = write_photos(source, dir.path());
+    let (original, turned) = (PHOTOS.len() - 1, PHOTOS.len());
+    let first = Extractor::new(device.backend(), images.clone(), None);
+    let retriever = FeatureRetriever::new(&first, 256);
+    let (scores, notices) = retriever.lowres_scores().unwrap();
+    assert!(notices.is_empty(), "{notices:?}");
+    let n = images.len();
+    for i in 0..n {
+        assert!(scores[i * n + i].is_nan());
+        for j in (0..n).filter(|&j| j != i) {
+            assert_eq!(scores[i * n + j], scores[j * n + i], "{i} {j}");
+            assert!(scores[i * n + j] >= 0.0, "{i} {j}");
+        }
+    }
+    // The photo and its copy turned by 90° (two of the eight turns) match each other
+    // better than any two different photos do.
+    let pair = scores[original * n + turned];
+    for i in 0..n {
+        for j in (i + 1..n).filter(|&j| (i, j) != (original, turned)) {
+            assert!(
+                scores[i * n + j] < pair,
+                "{i} {j}: {} against the turned copy's {pair}",
+                scores[i * n + j]
+            );
+        }
+    }
+    // Recomputed from nothing: the same scores bit for bit.
+    let second = Extractor::new(device.backend(), images, None);
+    let (again, _) = FeatureRetriever::new(&second, 256).lowres_scores().unwrap();
+    assert_eq!(
+        scores.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        again.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+    let list = retriever.retrieve_lowres(1).unwrap();
+    assert!(list.pairs.contains(&(original, turned)), "{:?}", list.pairs);
+    let pair_images: Vec<PairImage> = (0..n)
+        .map(|i| PairImage {
+            name: format!("{i}"),
+            position: None,
+        })
+        .collect();
+    let spec: PairSpec = "lowres:1+retrieval:1".parse().unwrap();
+    let union = make_pairs_with(&spec, &pair_images, Some(&retriever)).unwrap();
+    let mut expected = list.pairs.clone();
+    expected.extend(retriever.retrieve(1).unwrap().pairs);
+    expected.sort();
+    expected.dedup();
+    assert_eq!(union.pairs, expected);
+    assert!(make_pairs(&"lowres:2".parse().unwrap(), &pair_images).is_err());
+}
+
+#[test]
 fn union_syntax() {
     let spec: PairSpec = "retrieval:20+spatial:10".parse().unwrap();
     assert_eq!(
@@ -143,7 +203,12 @@ fn union_syntax() {
         "retrieval:5".parse::<PairSpec>().unwrap(),
         PairSpec::Retrieval(5)
     );
+    let lowres: PairSpec = "lowres:5".parse().unwrap();
+    assert_eq!(lowres, PairSpec::Lowres(5));
+    assert!(lowres.needs_retrieval() && !lowres.needs_positions());
     for bad in [
+        "lowres:0",
+        "lowres:x",
         "retrieval:0",
         "retrieval:",
         "sequential:3+",

@@ -28,6 +28,8 @@ Examples:
   tiepoint match --database_path db.db --image_path images/ --pairs database:sift.db
   tiepoint match --database_path db.db --image_path images/ --pairs retrieval:20+spatial:10
       (each image's 20 most similar images and its 10 nearest by GPS, united)
+  tiepoint match --database_path db.db --image_path images/ --pairs lowres:20+sequential:5
+      (each image's 20 best small matches and the next 5 in capture order)
   tiepoint match --database_path db.db --image_path images/ --pairs pairs.txt --verify colmap
   tiepoint match --database_path db.db --image_path images/ --shard 2/4 --shard_store shards/
       (shard 2 of 4 into shards/shard-2-of-4; then tiepoint merge_shards)
@@ -99,8 +101,9 @@ pub struct MatchArgs {
     /// Folder of images (searched recursively; names are paths relative to it).
     #[arg(long = "image_path", visible_alias = "image-path")]
     pub image_path: PathBuf,
-    /// exhaustive, sequential:N, spatial:N, retrieval:N, database:OTHER.db, a file of
-    /// `name1 name2` lines, or a union of these joined by `+` (retrieval:20+spatial:10).
+    /// exhaustive, sequential:N, spatial:N, retrieval:N, lowres:N, database:OTHER.db, a
+    /// file of `name1 name2` lines, or a union of these joined by `+`
+    /// (retrieval:20+spatial:10).
     ///
     /// spatial:N: the N nearest images by position: each image's pose prior position
     /// in the database, else its JPEG's EXIF GPS, in metres east, north and up of the
@@ -109,8 +112,13 @@ pub struct MatchArgs {
     /// under eight 45° turns (a VLAD on a codebook fitted to the images themselves), so
     /// that an image turned in the plane scores as its upright copy; its features are
     /// the rotation search's, kept in the match store. It finds few aerial-ground pairs
-    /// (docs/decisions/191-retrieval-pairs.md): add spatial:N where there is GPS. A
-    /// value that names an existing file is that file even when it holds a `+`.
+    /// (docs/decisions/191-retrieval-pairs.md): add spatial:N where there is GPS.
+    /// lowres:N: the N images whose coarse match at the scoring size has the most
+    /// mutual matches, the best of eight turns (the rotation search's score): every
+    /// pair is matched small, about 25 ms a pair on two cores (9 minutes for 200
+    /// images), and it finds about twice what retrieval:N finds on the 200-image
+    /// rendered city (still few aerial-ground pairs). A value that names an existing
+    /// file is that file even when it holds a `+`.
     #[arg(long = "pairs", default_value = "exhaustive")]
     pub pairs: String,
     /// How spatial:N reads the database's pose prior positions (prior_tx, prior_ty,

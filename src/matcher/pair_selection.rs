@@ -15,6 +15,10 @@
 //! - `retrieval:N`: each image with its N most similar images by a global descriptor
 //!   of its XFeat features (`matcher::retrieval`), given by the caller as a
 //!   [`Retriever`].
+//! - `lowres:N`: each image with the N images whose coarse match at the rotation
+//!   search's scoring size (256 px) has the most mutual matches, the best of eight
+//!   turns of one image: every pair matched small (`matcher::retrieval`, the same
+//!   [`Retriever`]).
 //! - `database:OTHER.db`: the pairs with at least [`MIN_DATABASE_INLIERS`] inliers in
 //!   `two_view_geometries` of another COLMAP database (e.g. a SIFT run, the paper's
 //!   protocol), matched by image name. OTHER.db is opened read-only and never written.
@@ -48,6 +52,7 @@ pub enum PairSpec {
     Sequential(usize),
     Spatial(usize),
     Retrieval(usize),
+    Lowres(usize),
     Database(PathBuf),
     File(PathBuf),
     /// The union of the terms' pairs (`A+B`; never nested, at least two terms).
@@ -70,11 +75,11 @@ impl PairSpec {
             .any(|t| matches!(t, PairSpec::Spatial(_)))
     }
 
-    /// Whether some term needs the images' features (`retrieval:N`).
+    /// Whether some term needs the images' features (`retrieval:N`, `lowres:N`).
     pub fn needs_retrieval(&self) -> bool {
         self.terms()
             .iter()
-            .any(|t| matches!(t, PairSpec::Retrieval(_)))
+            .any(|t| matches!(t, PairSpec::Retrieval(_) | PairSpec::Lowres(_)))
     }
 }
 
@@ -82,6 +87,9 @@ impl PairSpec {
 /// over the images of the [`make_pairs_with`] call, in their order.
 pub trait Retriever {
     fn retrieve(&self, n: usize) -> Result<PairList, PairsError>;
+    /// The pairs of `lowres:N`: each image with the `n` whose small coarse match has
+    /// the most mutual matches (canonical).
+    fn retrieve_lowres(&self, n: usize) -> Result<PairList, PairsError>;
 }
 
 #[derive(Debug, Error)]
@@ -116,8 +124,10 @@ pub enum PairsError {
         latitude: f64,
         longitude: f64,
     },
-    #[error("--pairs retrieval:N needs the images' features, which this caller does not give")]
+    #[error("--pairs retrieval:N and lowres:N need the images' features, which this caller does not give")]
     NoRetriever,
+    #[error("--pairs lowres:N: {reason}")]
+    Features { reason: String },
 }
 
 impl FromStr for PairSpec {
@@ -167,6 +177,9 @@ fn parse_term(value: &str) -> Result<PairSpec, PairsError> {
     if let Some(n) = value.strip_prefix("retrieval:") {
         return Ok(PairSpec::Retrieval(count(n)?));
     }
+    if let Some(n) = value.strip_prefix("lowres:") {
+        return Ok(PairSpec::Lowres(count(n)?));
+    }
     if let Some(p) = value.strip_prefix("database:") {
         if p.is_empty() {
             return Err(bad("database: needs the path of a COLMAP database"));
@@ -175,7 +188,7 @@ fn parse_term(value: &str) -> Result<PairSpec, PairsError> {
     }
     if value.is_empty() {
         return Err(bad(
-                "expected exhaustive, sequential:N, spatial:N, retrieval:N, database:PATH, a pairs file, or terms joined by +",
+                "expected exhaustive, sequential:N, spatial:N, retrieval:N, lowres:N, database:PATH, a pairs file, or terms joined by +",
             ));
     }
     Ok(PairSpec::File(PathBuf::from(value)))
@@ -477,13 +490,13 @@ pub fn from_database(path: &Path, images: &[PairImage]) -> Result<PairList, Pair
     Ok(list)
 }
 
-/// The pairs of `spec` over `images` (a `retrieval:N` term is an error: it needs
+/// The pairs of `spec` over `images` (a `retrieval:N` or `lowres:N` term is an error: it needs
 /// [`make_pairs_with`]).
 pub fn make_pairs(spec: &PairSpec, images: &[PairImage]) -> Result<PairList, PairsError> {
     make_pairs_with(spec, images, None)
 }
 
-/// The pairs of `spec` over `images`, `retrieval:N` terms from `retriever`; a union's
+/// The pairs of `spec` over `images`, `retrieval:N` and `lowres:N` terms from `retriever`; a union's
 /// pairs are canonical and its notices those of its terms in order.
 pub fn make_pairs_with(
     spec: &PairSpec,
@@ -506,6 +519,9 @@ pub fn make_pairs_with(
                 notices: Vec::new(),
             },
             PairSpec::Retrieval(n) => retriever.ok_or(PairsError::NoRetriever)?.retrieve(*n)?,
+            PairSpec::Lowres(n) => retriever
+                .ok_or(PairsError::NoRetriever)?
+                .retrieve_lowres(*n)?,
             PairSpec::Database(path) => from_database(path, images)?,
             PairSpec::File(path) => from_file(path, images)?,
             PairSpec::Union(terms) => {

@@ -24,14 +24,24 @@
 //! Everything runs in a fixed order on one thread where floats are summed, so the same
 //! features give the same pairs bit for bit. An image whose features cannot be
 //! computed gets no retrieval pairs and is named in a notice.
-use std::sync::OnceLock;
+//!
+//! `--pairs lowres:N` ranks by matching instead: every pair's coarse mutual matches at
+//! the scoring size, image a upright against image b under each of the eight turns
+//! (a < b), the best count kept: the rotation search's own score, on the same feature
+//! maps. It costs a small match per turn and pair (quadratic in the images), and on
+//! the 200-image rendered city it finds about twice the overlapping pairs the VLAD
+//! finds (the decision's tables): the facades there share one style, which a global
+//! descriptor does not tell apart, while the matching sees which cells agree.
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use rayon::prelude::*;
 
+use crate::matcher::coarse::CoarseOptions;
 use crate::matcher::features::{Extractor, ImageFeatures};
 use crate::matcher::options::ORIENTATIONS;
 use crate::matcher::pair_selection::{canonical, PairList, PairsError, Retriever};
+use crate::util::progress::Progress;
 use crate::util::rng::Rng;
 
 /// Codebook size: 16 to 128 words gave the same recall on the rendered scene within
@@ -330,11 +340,14 @@ pub fn top_pairs_of(scores: &[f32], len: usize, n: usize) -> Vec<(usize, usize)>
 }
 
 /// The retrieval of one pair list: descriptors of the extractor's images computed on
-/// first use and kept for every `retrieval:N` term of the spec.
+/// first use and kept for every `retrieval:N` term of the spec, the small matches of
+/// every pair likewise for every `lowres:N` term.
 pub struct FeatureRetriever<'a> {
     extractor: &'a Extractor<'a>,
     scoring_size: u32,
+    coarse: CoarseOptions,
     computed: OnceLock<(Vec<f32>, Vec<String>)>,
+    lowres: OnceLock<(Vec<f32>, Vec<String>)>,
 }
 
 impl<'a> FeatureRetriever<'a> {
@@ -343,8 +356,99 @@ impl<'a> FeatureRetriever<'a> {
         FeatureRetriever {
             extractor,
             scoring_size,
+            coarse: CoarseOptions::default(),
             computed: OnceLock::new(),
+            lowres: OnceLock::new(),
         }
+    }
+
+    /// The coarse matcher's options for `lowres:N` (the matching's own, so that its
+    /// score is the rotation search's).
+    pub fn with_coarse(mut self, coarse: CoarseOptions) -> FeatureRetriever<'a> {
+        self.coarse = coarse;
+        self
+    }
+
+    /// The `lowres:N` score of every pair, row-major `len × len` (`NaN` on the
+    /// diagonal and for an image whose features failed, named in the notices):
+    /// [`lowres_score`] of the lower index upright against the higher one's turns.
+    pub fn lowres_scores(&self) -> Result<(Vec<f32>, Vec<String>), PairsError> {
+        let n = self.extractor.images().len();
+        let started = Instant::now();
+        let mut notices = Vec::new();
+        let size = self.scoring_size;
+        let mut upright = Vec::with_capacity(n);
+        for (i, source) in self.extractor.images().iter().enumerate() {
+            match self.extractor.features(i, size, 0) {
+                Ok(f) => upright.push(Some(f)),
+                Err(e) => {
+                    notices.push(format!(
+                        "lowres pairs: image {} has no features ({e:#}); it gets no lowres pairs",
+                        source.name
+                    ));
+                    upright.push(None);
+                }
+            }
+        }
+        let mut scores = vec![f32::NAN; n * n];
+        let total = (n * n.saturating_sub(1) / 2) as u64;
+        let progress = Progress::new("lowres pairs", "pairs", total);
+        let ks: Vec<u8> = (0..ORIENTATIONS).collect();
+        // Each image's turns against every image before it, the images in parallel
+        // (largest share first): memory holds the upright maps and one image's turns
+        // per thread, not every turn of every image.
+        let rows: Vec<(usize, Result<Vec<Option<usize>>, String>)> = (1..n)
+            .rev()
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|b| {
+                let row = (|| {
+                    if upright[b].is_none() {
+                        return Ok(vec![None; b]);
+                    }
+                    let turns = self
+                        .extractor
+                        .features_many(b, size, 1, &ks)
+                        .map_err(|e| format!("{e:#}"))?;
+                    (0..b)
+                        .map(|a| {
+                            let score = match &upright[a] {
+                                Some(fa) => {
+                                    Some(lowres_score(self.extractor, fa, &turns, &self.coarse)?)
+                                }
+                                None => None,
+                            };
+                            progress.inc();
+                            Ok(score)
+                        })
+                        .collect::<Result<Vec<_>, PairsError>>()
+                        .map_err(|e| e.to_string())
+                })();
+                (b, row)
+            })
+            .collect();
+        for (b, row) in rows {
+            match row {
+                Ok(row) => {
+                    for (a, score) in row.into_iter().enumerate() {
+                        if let Some(score) = score {
+                            scores[a * n + b] = score as f32;
+                            scores[b * n + a] = score as f32;
+                        }
+                    }
+                }
+                Err(e) => notices.push(format!(
+                    "lowres pairs: image {} has no lowres scores against the images before it ({e}); it gets none of those pairs",
+                    self.extractor.images()[b].name
+                )),
+            }
+        }
+        progress.finish();
+        eprintln!(
+            "lowres pairs: {total} pairs matched at {size} px under {ORIENTATIONS} turns in {:.1} s",
+            started.elapsed().as_secs_f64()
+        );
+        Ok((scores, notices))
     }
 
     /// Each image's descriptor (`None` for one whose features failed, named in the
@@ -398,6 +502,28 @@ impl<'a> FeatureRetriever<'a> {
     }
 }
 
+/// The `lowres:N` score of a pair: the most coarse mutual matches of `a` upright
+/// against any of `b`'s turns, the rotation search's own score (the mutual-match count
+/// of each orientation at the scoring size).
+pub fn lowres_score(
+    extractor: &Extractor<'_>,
+    a: &ImageFeatures,
+    b_turns: &[Arc<ImageFeatures>],
+    coarse: &CoarseOptions,
+) -> Result<usize, PairsError> {
+    let mut best = 0;
+    for fb in b_turns {
+        let matches = extractor
+            .compute()
+            .coarse_matches(&a.desc, &fb.desc, coarse)
+            .map_err(|e| PairsError::Features {
+                reason: format!("coarse matching at the scoring size: {e}"),
+            })?;
+        best = best.max(matches.len());
+    }
+    Ok(best)
+}
+
 impl Retriever for FeatureRetriever<'_> {
     fn retrieve(&self, n: usize) -> Result<PairList, PairsError> {
         let (scores, notices) = self.computed.get_or_init(|| {
@@ -411,6 +537,18 @@ impl Retriever for FeatureRetriever<'_> {
             );
             (scores, notices)
         });
+        Ok(PairList {
+            pairs: top_pairs_of(scores, self.extractor.images().len(), n),
+            notices: notices.clone(),
+        })
+    }
+
+    fn retrieve_lowres(&self, n: usize) -> Result<PairList, PairsError> {
+        if self.lowres.get().is_none() {
+            let computed = self.lowres_scores()?;
+            let _ = self.lowres.set(computed);
+        }
+        let (scores, notices) = self.lowres.get().expect("set above");
         Ok(PairList {
             pairs: top_pairs_of(scores, self.extractor.images().len(), n),
             notices: notices.clone(),

@@ -615,7 +615,8 @@ fn add_camera(
     })?)
 }
 
-/// What `retrieval:N` computes the images' features with (`matcher::retrieval`).
+/// What `retrieval:N` and `lowres:N` compute the images' features with
+/// (`matcher::retrieval`).
 #[derive(Clone, Copy)]
 struct PairFeatures<'a> {
     compute: &'a dyn MatchCompute,
@@ -659,7 +660,8 @@ fn make_pair_list(
         let sources = image_sources(registered, options);
         let extractor = Extractor::new(features.compute, sources, features.cache);
         let scoring_size = options.pipeline_options().scoring_image_size;
-        let retriever = FeatureRetriever::new(&extractor, scoring_size);
+        let retriever = FeatureRetriever::new(&extractor, scoring_size)
+            .with_coarse(options.pipeline_options().coarse);
         make_pairs_with(spec, &pair_images, Some(&retriever))?
     } else {
         make_pairs(spec, &pair_images)?
