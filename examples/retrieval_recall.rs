@@ -14,6 +14,12 @@
 //! (with TIEPOINT_RETRIEVAL_VARIANTS set, also for other codebook sizes and without
 //! the mean removed).
 //!
+//! `scores COUNTS MIN N[,N…] SCORES COLUMN [SHORT_COLUMN M]`: the same for pairs
+//! chosen from a file of per-pair scores (`image1 image2 score…` lines over every
+//! pair, as `examples/lowres_scores` writes them): each image's N best by the score in
+//! COLUMN (1-based; ties by name); with SHORT_COLUMN, the N best of its M best by
+//! that column (a shortlist reranked).
+//!
 //! Usage: `cargo run --release --example retrieval_recall -- counts ex0.db 0 > c0.txt`,
 //! then `… -- recall scene0/images c0.txt 100 5,10,20 ex0.db.tiepoint`.
 use std::collections::BTreeSet;
@@ -76,18 +82,8 @@ fn recall(
 ) -> anyhow::Result<()> {
     let image_path = PathBuf::from(images);
     let names = find_images(&image_path)?;
-    let index = |n: &str| names.iter().position(|m| m == n);
-    let mut overlapping = BTreeSet::new();
-    let text = std::fs::read_to_string(counts).with_context(|| counts.to_string())?;
-    for line in text.lines() {
-        let w: Vec<&str> = line.split_whitespace().collect();
-        let (Some(i), Some(j)) = (index(w[0]), index(w[1])) else {
-            bail!("{counts}: {line}: an image not under {images}");
-        };
-        if w[2].parse::<usize>()? >= min {
-            overlapping.insert((i.min(j), i.max(j)));
-        }
-    }
+    let overlapping = overlapping_pairs(counts, min, &names)
+        .with_context(|| format!("the images under {images}"))?;
     let weights = tiepoint::matcher::weights_path::resolve_weights(None)?;
     let state_dict = StateDict::load(&weights)?;
     let net = XFeat::from_state_dict(&state_dict)?;
@@ -128,10 +124,6 @@ fn recall(
         }
     }
     println!("words | mean removed | turns | N | pairs | overlapping found | recall | aerial-aerial | aerial-ground | ground-ground");
-    let kind = |p: &(usize, usize)| {
-        let aerial = |i: usize| names[i].starts_with("aerial");
-        usize::from(!aerial(p.0)) + usize::from(!aerial(p.1))
-    };
     // Turns kept: 8 (the default), or 1: the image as it is.
     let mut runs: Vec<(DescriptorParams, usize)> = variants.iter().map(|&v| (v, 8)).collect();
     runs.insert(1, (DescriptorParams::default(), 1));
@@ -145,25 +137,11 @@ fn recall(
         let seconds = started.elapsed().as_secs_f64();
         for &n in &ns {
             let pairs = top_pairs_of(&scores, names.len(), n);
-            let found = pairs.iter().filter(|p| overlapping.contains(p)).count();
-            let by_kind: Vec<String> = (0..3)
-                .map(|k| {
-                    let of = overlapping.iter().filter(|p| kind(p) == k).count();
-                    let hit = pairs
-                        .iter()
-                        .filter(|p| kind(p) == k && overlapping.contains(p))
-                        .count();
-                    format!("{hit}/{of}")
-                })
-                .collect();
             println!(
-                "{} | {} | {turns} | {n} | {} | {found} of {} | {:.3} | {}",
+                "{} | {} | {turns} | {n} | {}",
                 params.words,
                 params.subtract_mean,
-                pairs.len(),
-                overlapping.len(),
-                found as f64 / overlapping.len().max(1) as f64,
-                by_kind.join(" | ")
+                found_row(&names, &overlapping, &pairs)
             );
             if params == DescriptorParams::default() && turns == 8 && n == ns[0] {
                 let chosen: BTreeSet<_> = pairs.into_iter().collect();
@@ -173,6 +151,143 @@ fn recall(
             }
         }
         eprintln!("{params:?}: descriptors and similarities {seconds:.1} s");
+    }
+    Ok(())
+}
+
+/// `pairs | found of all | recall | aerial-aerial | aerial-ground | ground-ground` of
+/// a pair list against the overlapping pairs.
+fn found_row(
+    names: &[String],
+    overlapping: &BTreeSet<(usize, usize)>,
+    pairs: &[(usize, usize)],
+) -> String {
+    let kind = |p: &(usize, usize)| {
+        let aerial = |i: usize| names[i].starts_with("aerial");
+        usize::from(!aerial(p.0)) + usize::from(!aerial(p.1))
+    };
+    let found = pairs.iter().filter(|p| overlapping.contains(p)).count();
+    let by_kind: Vec<String> = (0..3)
+        .map(|k| {
+            let of = overlapping.iter().filter(|p| kind(p) == k).count();
+            let hit = pairs
+                .iter()
+                .filter(|p| kind(p) == k && overlapping.contains(p))
+                .count();
+            format!("{hit}/{of}")
+        })
+        .collect();
+    format!(
+        "{} | {found} of {} | {:.3} | {}",
+        pairs.len(),
+        overlapping.len(),
+        found as f64 / overlapping.len().max(1) as f64,
+        by_kind.join(" | ")
+    )
+}
+
+/// The overlapping pairs of COUNTS (at least `min` correct matches) as indices into
+/// `names`.
+fn overlapping_pairs(
+    counts: &str,
+    min: usize,
+    names: &[String],
+) -> anyhow::Result<BTreeSet<(usize, usize)>> {
+    let index = |n: &str| names.iter().position(|m| m == n);
+    let mut overlapping = BTreeSet::new();
+    let text = std::fs::read_to_string(counts).with_context(|| counts.to_string())?;
+    for line in text.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        let (Some(i), Some(j)) = (index(w[0]), index(w[1])) else {
+            bail!("{counts}: {line}: an image the scores do not hold");
+        };
+        if w[2].parse::<usize>()? >= min {
+            overlapping.insert((i.min(j), i.max(j)));
+        }
+    }
+    Ok(overlapping)
+}
+
+fn recall_scores(
+    counts: &str,
+    min: usize,
+    ns: &str,
+    scores_path: &str,
+    column: usize,
+    shortlist: Option<(usize, usize)>,
+) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(scores_path).with_context(|| scores_path.to_string())?;
+    let mut rows = Vec::new();
+    for line in text.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        let value = |c: usize| -> anyhow::Result<f64> {
+            match w.get(c.wrapping_sub(1)) {
+                Some(v) if c > 2 => Ok(v.parse()?),
+                _ => bail!("{scores_path}: {line}: no score column {c}"),
+            }
+        };
+        let short = shortlist.map(|(c, _)| value(c)).transpose()?;
+        rows.push((w[0].to_owned(), w[1].to_owned(), value(column)?, short));
+    }
+    let mut names: Vec<String> = rows
+        .iter()
+        .flat_map(|r| [r.0.clone(), r.1.clone()])
+        .collect();
+    names.sort();
+    names.dedup();
+    let len = names.len();
+    let index = |n: &str| {
+        names
+            .binary_search_by(|m| m.as_str().cmp(n))
+            .expect("a name of the file")
+    };
+    let (mut score, mut short) = (vec![f64::NAN; len * len], vec![f64::NAN; len * len]);
+    for (a, b, v, s) in &rows {
+        let (i, j) = (index(a), index(b));
+        for (x, y) in [(i, j), (j, i)] {
+            score[x * len + y] = *v;
+            short[x * len + y] = s.unwrap_or(f64::NAN);
+        }
+    }
+    let overlapping = overlapping_pairs(counts, min, &names)?;
+    println!(
+        "{len} images, {} scored pairs, {} with at least {min} correct matches",
+        rows.len(),
+        overlapping.len()
+    );
+    println!(
+        "N | pairs | overlapping found | recall | aerial-aerial | aerial-ground | ground-ground"
+    );
+    // Highest first, ties by name (index).
+    let best = |values: &[f64], i: usize, of: Vec<usize>, n: usize| {
+        let mut of = of;
+        of.sort_by(|&x, &y| {
+            values[i * len + y]
+                .total_cmp(&values[i * len + x])
+                .then(x.cmp(&y))
+        });
+        of.truncate(n);
+        of
+    };
+    for n in ns.split(',').map(str::parse::<usize>) {
+        let n = n?;
+        let mut pairs = Vec::new();
+        for i in 0..len {
+            let mut others: Vec<usize> = (0..len)
+                .filter(|&j| j != i && !score[i * len + j].is_nan())
+                .collect();
+            if let Some((_, m)) = shortlist {
+                others = best(&short, i, others, m);
+            }
+            pairs.extend(
+                best(&score, i, others, n)
+                    .into_iter()
+                    .map(|j| (i.min(j), i.max(j))),
+            );
+        }
+        pairs.sort();
+        pairs.dedup();
+        println!("{n} | {}", found_row(&names, &overlapping, &pairs));
     }
     Ok(())
 }
@@ -203,8 +318,19 @@ fn main() -> anyhow::Result<()> {
             &args[5],
             args.get(6).map(String::as_str),
         ),
+        Some("scores") if args.len() == 7 || args.len() == 9 => recall_scores(
+            &args[2],
+            args[3].parse()?,
+            &args[4],
+            &args[5],
+            args[6].parse()?,
+            match args.get(7) {
+                Some(c) => Some((c.parse()?, args[8].parse()?)),
+                None => None,
+            },
+        ),
         _ => bail!(
-            "usage: retrieval_recall counts DB SEED [SCENE W H] | recall IMAGES COUNTS MIN N[,N...] [STORE]"
+            "usage: retrieval_recall counts DB SEED [SCENE W H] | recall IMAGES COUNTS MIN N[,N...] [STORE] | scores COUNTS MIN N[,N...] SCORES COLUMN [SHORT_COLUMN M]"
         ),
     }
 }
