@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Where `tiepoint match` spends its time: one run on an image folder into a fresh
-# database, then its wall time by stage (the `stage_seconds` of --stats_path:
-# image decoding, backbone, feature store, coarse matching, rotation search, scale
-# search, fine matching, sub-pixel stage, pair store, track connection, verification
-# and writing, other) as a Markdown table with each stage's share, seconds per pair,
-# and the machine's load before and after.
+# database, then its wall time by stage (the `stage_seconds` of --stats_path: pair
+# selection, image decoding, backbone, feature store, coarse matching, rotation
+# search, scale search, fine matching, sub-pixel stage, pair store, track connection,
+# view-graph check, verification and writing, other) as a Markdown table with each
+# stage's share, seconds per pair, and the machine's load before and after.
 #
 # Usage: colmap_scripts/profile_bench.sh IMAGES WORKSPACE [-- EXTRA MATCH ARGS...]
 #   IMAGES     folder of images

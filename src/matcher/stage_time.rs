@@ -13,6 +13,9 @@ use std::time::{Duration, Instant};
 /// A stage of the match job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Stage {
+    /// Choosing the pairs (`--pairs`): the retrieval's features and its small matches
+    /// included, which run on an extractor of their own before the matching.
+    PairSelection,
     Decode,
     Backbone,
     FeatureStore,
@@ -28,7 +31,8 @@ pub enum Stage {
 }
 
 impl Stage {
-    pub const ALL: [Stage; 12] = [
+    pub const ALL: [Stage; 13] = [
+        Stage::PairSelection,
         Stage::Decode,
         Stage::Backbone,
         Stage::FeatureStore,
@@ -49,6 +53,7 @@ impl Stage {
     /// The name in the summary and the JSON key.
     pub fn name(self) -> &'static str {
         match self {
+            Stage::PairSelection => "pair selection",
             Stage::Decode => "image decoding",
             Stage::Backbone => "backbone",
             Stage::FeatureStore => "feature store",

@@ -439,7 +439,9 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         compute: device.backend(),
         cache: Some(&merge_cache),
     };
+    let selecting = Instant::now();
     let pair_list = make_pair_list(&db, &registered, options, features, &mut report)?;
+    let selection = selecting.elapsed();
 
     let extractor = Extractor::new(
         device.backend(),
@@ -447,6 +449,7 @@ pub fn run_match_job(options: &MatchJobOptions) -> Result<MatchJobReport, MatchJ
         Some(&store),
     )
     .persisting(store_rule(options));
+    extractor.stage_times().add(Stage::PairSelection, selection);
     let matcher = PairMatcher {
         sources: (!shard_stores.is_empty()).then_some(shard_stores.as_slice()),
         ..PairMatcher::new(&extractor, &store, &registered, options)

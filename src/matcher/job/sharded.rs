@@ -17,6 +17,7 @@ use crate::matcher::compute::MatchCompute;
 use crate::matcher::features::{Extractor, FeatureCache, ImageFeatures, ImageSource};
 use crate::matcher::pair_selection::PairList;
 use crate::matcher::shard::{self, Manifest, ShardSpec};
+use crate::matcher::stage_time::Stage;
 use crate::matcher::store::MatchStore;
 
 /// What one shard runs with.
@@ -108,7 +109,9 @@ pub(super) fn run_shard(
         compute: backend,
         cache: Some(&store),
     };
+    let selecting = Instant::now();
     let (registered, list) = dry_registration(options, names, features, &mut report)?;
+    let selection = selecting.elapsed();
     let shard_of = shard::assign(&list.pairs, registered.len(), job.spec.count);
     let mine: Vec<(usize, usize)> = list
         .pairs
@@ -141,6 +144,7 @@ pub(super) fn run_shard(
     }
     let extractor = Extractor::new(backend, image_sources(&registered, options), Some(&store))
         .persisting(store_rule(options));
+    extractor.stage_times().add(Stage::PairSelection, selection);
     let matcher = PairMatcher {
         name_reused: true,
         ..PairMatcher::new(&extractor, &store, &registered, options)
