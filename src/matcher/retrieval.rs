@@ -402,6 +402,7 @@ impl<'a> FeatureRetriever<'a> {
             .collect::<Vec<_>>()
             .into_par_iter()
             .map(|b| {
+                let done = std::cell::Cell::new(0usize);
                 let row = (|| {
                     if upright[b].is_none() {
                         return Ok(vec![None; b]);
@@ -419,11 +420,16 @@ impl<'a> FeatureRetriever<'a> {
                                 None => None,
                             };
                             progress.inc();
+                            done.set(done.get() + 1);
                             Ok(score)
                         })
                         .collect::<Result<Vec<_>, PairsError>>()
                         .map_err(|e| e.to_string())
                 })();
+                // A row left out or cut short still counts its pairs as done.
+                for _ in done.get()..b {
+                    progress.inc();
+                }
                 (b, row)
             })
             .collect();
