@@ -71,13 +71,14 @@ impl FeatureCache for StoresCache<'_> {
     }
 }
 
-/// The images and the pair list one run would make, without writing the database.
+/// The images and the pair list one run would make, without writing the database, and
+/// the time the pair list took (the "pair selection" stage).
 fn dry_registration(
     options: &MatchJobOptions,
     names: &[String],
     features: PairFeatures<'_>,
     report: &mut MatchJobReport,
-) -> Result<(Vec<Registered>, PairList), MatchJobError> {
+) -> Result<(Vec<Registered>, PairList, std::time::Duration), MatchJobError> {
     let scratch = tempfile::tempdir()?;
     let path = scratch.path().join("registration.db");
     if options.database_path.is_file() {
@@ -90,8 +91,9 @@ fn dry_registration(
     }
     let mut db = Database::open_or_create(&path)?;
     let registered = register_images(&mut db, names, options, report)?;
+    let selecting = Instant::now();
     let list = make_pair_list(&db, &registered, options, features, report)?;
-    Ok((registered, list))
+    Ok((registered, list, selecting.elapsed()))
 }
 
 /// Matches shard `job.spec` of the pair list into its store (see the module docs).
@@ -109,9 +111,7 @@ pub(super) fn run_shard(
         compute: backend,
         cache: Some(&store),
     };
-    let selecting = Instant::now();
-    let (registered, list) = dry_registration(options, names, features, &mut report)?;
-    let selection = selecting.elapsed();
+    let (registered, list, selection) = dry_registration(options, names, features, &mut report)?;
     let shard_of = shard::assign(&list.pairs, registered.len(), job.spec.count);
     let mine: Vec<(usize, usize)> = list
         .pairs
@@ -193,7 +193,7 @@ pub(super) fn check_complete(
     settings: &str,
     (store_dir, features): (&Path, PairFeatures<'_>),
 ) -> Result<(), MatchJobError> {
-    let (registered, list) =
+    let (registered, list, _) =
         dry_registration(options, names, features, &mut MatchJobReport::default())?;
     let mut missing = 0;
     for &(i, j) in &list.pairs {
