@@ -17,15 +17,15 @@ use std::path::{Path, PathBuf};
 use anyhow::bail;
 use rayon::prelude::*;
 use tiepoint::matcher::coarse::{match_coarse, CoarseOptions};
-use tiepoint::matcher::device::{self, Device};
-use tiepoint::matcher::features::{Extractor, FeatureCache, ImageSource};
-use tiepoint::matcher::network::xfeat::XFeat;
-use tiepoint::matcher::network::{StateDict, DESC_DIM};
+use tiepoint::matcher::network::DESC_DIM;
 use tiepoint::matcher::options::DEFAULT_SCORING_IMAGE_SIZE;
 use tiepoint::matcher::retrieval::{similarity_matrix, FeatureRetriever};
 use tiepoint::matcher::scoring::{best_orientation, geometric_score};
-use tiepoint::matcher::store::MatchStore;
 use tiepoint::util::image_files::find_images;
+
+#[path = "common/cpu_features.rs"]
+mod cpu_features;
+use cpu_features::cpu_features;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -40,20 +40,8 @@ fn main() -> anyhow::Result<()> {
     };
     let image_path = PathBuf::from(&args[1]);
     let names = find_images(&image_path)?;
-    let weights = tiepoint::matcher::weights_path::resolve_weights(None)?;
-    let state_dict = StateDict::load(&weights)?;
-    let net = XFeat::from_state_dict(&state_dict)?;
-    let bytes = std::fs::read(&weights)?;
-    let device = device::open(Device::Cpu, net, &state_dict)?;
-    let store = MatchStore::open(Path::new(&args[2]), tiepoint::util::hash::fnv1a64(&bytes))?;
-    let sources = names
-        .iter()
-        .map(|n| ImageSource {
-            name: n.clone(),
-            path: image_path.join(n),
-        })
-        .collect();
-    let extractor = Extractor::new(device.backend(), sources, Some(&store as &dyn FeatureCache));
+    let setup = cpu_features(&image_path, &names, Some(Path::new(&args[2])))?;
+    let extractor = setup.extractor();
     if !geometric {
         let retriever = FeatureRetriever::new(&extractor, DEFAULT_SCORING_IMAGE_SIZE);
         let (descriptors, _) = retriever.descriptors();

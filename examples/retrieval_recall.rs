@@ -28,18 +28,17 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use tiepoint::colmap::database::Database;
 use tiepoint::eval::rendered_matches::{gt_correct, pair_matches, GT_MATCH_TOLERANCE_PX};
-use tiepoint::matcher::device::{self, Device};
-use tiepoint::matcher::features::{Extractor, FeatureCache, ImageSource};
-use tiepoint::matcher::network::xfeat::XFeat;
-use tiepoint::matcher::network::StateDict;
 use tiepoint::matcher::options::DEFAULT_SCORING_IMAGE_SIZE;
 use tiepoint::matcher::retrieval::{
     describe_with, similarity_matrix, top_pairs_of, DescriptorParams, FeatureRetriever,
 };
-use tiepoint::matcher::store::MatchStore;
 use tiepoint::synthetic::export::{SceneKind, SceneSpec};
 use tiepoint::synthetic::render::RenderScene;
 use tiepoint::util::image_files::find_images;
+
+#[path = "common/cpu_features.rs"]
+mod cpu_features;
+use cpu_features::cpu_features;
 
 fn counts(db_path: &str, seed: u64, kind: SceneKind, (w, h): (u32, u32)) -> anyhow::Result<()> {
     let SceneSpec::City(options) = SceneSpec::scaled(kind, w, h, seed) else {
@@ -84,23 +83,8 @@ fn recall(
     let names = find_images(&image_path)?;
     let overlapping = overlapping_pairs(counts, min, &names)
         .with_context(|| format!("the images under {images}"))?;
-    let weights = tiepoint::matcher::weights_path::resolve_weights(None)?;
-    let state_dict = StateDict::load(&weights)?;
-    let net = XFeat::from_state_dict(&state_dict)?;
-    let bytes = std::fs::read(&weights)?;
-    let device = device::open(Device::Cpu, net, &state_dict)?;
-    let store = store
-        .map(|s| MatchStore::open(Path::new(s), tiepoint::util::hash::fnv1a64(&bytes)))
-        .transpose()?;
-    let sources = names
-        .iter()
-        .map(|n| ImageSource {
-            name: n.clone(),
-            path: image_path.join(n),
-        })
-        .collect();
-    let cache = store.as_ref().map(|s| s as &dyn FeatureCache);
-    let extractor = Extractor::new(device.backend(), sources, cache);
+    let setup = cpu_features(&image_path, &names, store.map(Path::new))?;
+    let extractor = setup.extractor();
     let retriever = FeatureRetriever::new(&extractor, DEFAULT_SCORING_IMAGE_SIZE);
     let all = names.len() * (names.len() - 1) / 2;
     println!(
