@@ -68,16 +68,21 @@ fn cpu_device() -> Option<device::Compute> {
     Some(device::open(Device::Cpu, net, &state_dict).unwrap())
 }
 
-#[test]
-fn a_turned_copy_is_retrieved_and_descriptors_are_deterministic() {
-    let Some(source) = opencv_images(&PHOTOS) else {
-        return;
-    };
-    let Some(device) = cpu_device() else {
-        return;
-    };
+/// The photos written into a temporary folder (kept while the tuple lives) and the CPU
+/// backend, or `None` after the CI rule's notice.
+fn photos_on_cpu() -> Option<(tempfile::TempDir, Vec<ImageSource>, device::Compute)> {
+    let source = opencv_images(&PHOTOS)?;
+    let device = cpu_device()?;
     let dir = tempfile::tempdir().unwrap();
     let images = write_photos(source, dir.path());
+    Some((dir, images, device))
+}
+
+#[test]
+fn a_turned_copy_is_retrieved_and_descriptors_are_deterministic() {
+    let Some((_dir, images, device)) = photos_on_cpu() else {
+        return;
+    };
     let (original, turned) = (PHOTOS.len() - 1, PHOTOS.len());
     let first = Extractor::new(device.backend(), images.clone(), None);
     let retriever = FeatureRetriever::new(&first, 256);
@@ -123,14 +128,9 @@ fn a_turned_copy_is_retrieved_and_descriptors_are_deterministic() {
 
 #[test]
 fn lowres_pairs_find_a_turned_copy_and_are_symmetric_and_deterministic() {
-    let Some(source) = opencv_images(&PHOTOS) else {
+    let Some((_dir, images, device)) = photos_on_cpu() else {
         return;
     };
-    let Some(device) = cpu_device() else {
-        return;
-    };
-    let dir = tempfile::tempdir().unwrap();
-    let images = write_photos(source, dir.path());
     let (original, turned) = (PHOTOS.len() - 1, PHOTOS.len());
     let first = Extractor::new(device.backend(), images.clone(), None);
     let retriever = FeatureRetriever::new(&first, 256);
