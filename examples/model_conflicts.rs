@@ -4,24 +4,21 @@
 //! image the check removes, in order (`REMOVE name agree M (P) contradict M (P) group
 //! NAMES REASON observations N`; the counts of a group are over the pairs across its
 //! boundary).
+//! The threshold is measured as `tiepoint refine` does unless MAX_ERROR_PX is given;
+//! the first line names it (`THRESHOLD px [verification px + model px]`).
 //! Usage: `cargo run --release --example model_conflicts -- DB MODEL [MAX_ERROR_PX]`.
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use tiepoint::colmap::database::Database;
 use tiepoint::colmap::model::read_model;
-use tiepoint::refine::image_check::{contradicted_images, DEFAULT_MAX_ERROR_PX};
+use tiepoint::refine::image_check::{contradicted_images, measure_max_error, DEFAULT_MAX_ERROR_PX};
 use tiepoint::refine::pair_check::check_pairs;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let db = Database::open_read_only(&args[1])?;
     let rec = read_model(Path::new(&args[2]))?;
-    let max_error: f64 = args
-        .get(3)
-        .map(|s| s.parse())
-        .transpose()?
-        .unwrap_or(DEFAULT_MAX_ERROR_PX);
     let geometries = db.all_two_view_geometries()?;
     let mut keypoints = BTreeMap::new();
     for &id in rec.images.keys() {
@@ -29,6 +26,29 @@ fn main() -> anyhow::Result<()> {
             keypoints.insert(id, k);
         }
     }
+    let max_error: f64 = match args.get(3) {
+        Some(s) => {
+            println!("THRESHOLD {s}");
+            s.parse()?
+        }
+        None => match measure_max_error(&rec, &geometries, &keypoints)? {
+            Some(m) => {
+                println!(
+                    "THRESHOLD {:.3} verification {:.3} ({} pairs) model {:.3} ({} matches)",
+                    m.max_error_px,
+                    m.verification_px,
+                    m.verification_pairs,
+                    m.model_px,
+                    m.model_matches
+                );
+                m.max_error_px
+            }
+            None => {
+                println!("THRESHOLD {DEFAULT_MAX_ERROR_PX} (not measurable)");
+                DEFAULT_MAX_ERROR_PX
+            }
+        },
+    };
     for c in check_pairs(&rec, &geometries, &keypoints)? {
         println!(
             "PAIR {} {} {} {:.2}",

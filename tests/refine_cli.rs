@@ -345,4 +345,9 @@ fn an_image_its_verified_pairs_contradict_is_removed_and_named() {
         &bad,
         "--image_check_max_error 0: must be a positive number of pixels",
     );
+    assert_refused(
+        refine_cmd(&db, &images, &turned, &bad).args(["--image_check_max_error", "x"]),
+        &bad,
+        "\"x\" is neither `auto` nor a number of pixels",
+    );
 }

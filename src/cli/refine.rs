@@ -16,6 +16,7 @@ use super::Outcome;
 use crate::colmap::model::ModelFormat;
 use crate::image::PatchMatchOptions;
 use crate::refine::ba::LossFunction;
+use crate::refine::image_check::MaxError;
 use crate::refine::job::{run_refine_job, IntrinsicsMode, RefineJobOptions};
 use crate::refine::track::{PatchRefineOptions, ReferenceRule};
 use crate::refine::RefineOptions;
@@ -46,6 +47,12 @@ pub enum LossArg {
 Image check (--image_check 1, the default) first judges every verified pair of two
 registered images on the model's relative pose: it agrees when the median symmetric
 epipolar distance of its verified matches is at most --image_check_max_error (4 px).
+With --image_check_max_error auto it is measured instead: the median distance of a
+verified match to its own pair's fundamental matrix, plus the median distance at which
+the model's poses put the verified matches it holds in one 3D point (about 0.4 + 0.4 px
+on the rendered scenes' mapper models), at most 4 px. It assumes a model a bundle
+adjustment converged (a mapper's output). The threshold is printed and written to
+--stats_path (\"image_check_max_error_px\", \"image_check_measured\").
 An image with more contradicting than agreeing pairs, holding more verified matches
 too, was posed from wrong pairs (repeated structure) and is removed with its observations,
 one image at a time, the most contradicted first. When no image is, a group of images
@@ -172,14 +179,16 @@ pub struct RefineArgs {
         value_parser = clap::value_parser!(u8).range(0..=1)
     )]
     pub image_check: u8,
-    /// The image check's largest median epipolar distance (pixels) of the verified
-    /// matches of a pair the model's relative pose agrees with.
+    /// The image check's largest median epipolar distance of the verified matches of a
+    /// pair the model's relative pose agrees with: pixels, or `auto` (measured on the
+    /// database and a converged model).
     #[arg(
         long = "image_check_max_error",
         visible_alias = "image-check-max-error",
-        default_value_t = crate::refine::image_check::DEFAULT_MAX_ERROR_PX
+        default_value = "4",
+        value_parser = parse_max_error
     )]
-    pub image_check_max_error: f64,
+    pub image_check_max_error: MaxError,
     /// Robust loss of the bundle adjustment.
     #[arg(long, value_enum, default_value = "cauchy")]
     pub loss: LossArg,
@@ -262,12 +271,22 @@ impl RefineArgs {
             refine,
             intrinsics,
             track_refinement,
-            image_check_max_error_px: (self.image_check == 1).then_some(self.image_check_max_error),
+            image_check: (self.image_check == 1).then_some(self.image_check_max_error),
             output_format: self.output_type,
             stats_path: self.stats_path.clone(),
             overwrite: self.overwrite,
         }
     }
+}
+
+/// `auto` or a number of pixels (checked positive by the job).
+fn parse_max_error(s: &str) -> Result<MaxError, String> {
+    if s == "auto" {
+        return Ok(MaxError::Measured);
+    }
+    s.parse::<f64>()
+        .map(MaxError::Pixels)
+        .map_err(|_| format!("{s:?} is neither `auto` nor a number of pixels"))
 }
 
 pub fn run(args: RefineArgs) -> anyhow::Result<Outcome> {

@@ -12,6 +12,17 @@
 //!   distance of its verified matches is at most `max_error_px`, else it contradicts.
 //!   Default 4 px: COLMAP's mapper keeps observations up to 4 px
 //!   (`Mapper.filter_max_reproj_error`), so a pair of a right model is within it.
+//! - Or measured ([`measure_max_error`], `--image_check_max_error auto`), as the sum
+//!   of two medians, since what is tested is a median too: the median distance of a
+//!   verified match to its own pair's geometry (the matches' own noise), and the
+//!   median distance at which the model's poses put the verified matches the model
+//!   itself holds in one 3D point (how far this model's poses are from the geometry
+//!   of matches they explain). A right pair's matches are that noisy about the true
+//!   geometry, and a right model's relative poses are as far from the truth as its own
+//!   tracks show. At most 4 px: a model whose own tracks lie farther off its poses is
+//!   not one a mapper's bundle adjustment left, and a broken model must not loosen the
+//!   check. It assumes a converged model: on one whose poses were each moved by
+//!   different amounts, the images moved most are outvoted.
 //! - An image is contradicted when its contradicting pairs outnumber its agreeing
 //!   pairs and hold more verified matches too: most of the evidence the database holds
 //!   on the image says its pose is wrong. Both majorities, since matches alone let one
@@ -55,13 +66,132 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::Serialize;
 
-use crate::colmap::database::{Keypoints, TwoViewGeometry};
+use nalgebra::{Matrix3, Vector2};
+
+use crate::colmap::database::{Keypoints, TwoViewConfig, TwoViewGeometry};
 use crate::colmap::Reconstruction;
+use crate::geometry::two_view::mean_epipolar_distance_f;
 
-use super::pair_check::{check_pairs, PairCheckError};
+use super::pair_check::{check_pairs, pair_epipolar_distances, PairCheckError};
 
-/// Default largest median epipolar distance (pixels) of an agreeing pair.
+/// Default largest median epipolar distance (pixels) of an agreeing pair, and the
+/// most a measured one may be: COLMAP's mapper keeps observations up to 4 px
+/// (`Mapper.filter_max_reproj_error`), so a pair of a right model is within it.
 pub const DEFAULT_MAX_ERROR_PX: f64 = 4.0;
+
+/// Quantile of a pair's verified matches' distances to its own geometry that is
+/// added to the model's term: the median, as the pair is judged on its median.
+pub const VERIFICATION_QUANTILE: f64 = 0.5;
+
+/// How the image check's threshold is set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MaxError {
+    /// Measured on the database and the model ([`measure_max_error`]).
+    Measured,
+    /// A fixed number of pixels.
+    Pixels(f64),
+}
+
+/// The image check's threshold, measured on the database and the model
+/// ([`measure_max_error`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MeasuredMaxError {
+    /// Median over the pairs of the [`VERIFICATION_QUANTILE`] of their verified
+    /// matches' distances (pixels) to their own fundamental matrix.
+    pub verification_px: f64,
+    /// Pairs it was measured on.
+    pub verification_pairs: usize,
+    /// Median distance (pixels) under the model's poses of the verified matches whose
+    /// two keypoints observe one 3D point of the model.
+    pub model_px: f64,
+    /// Matches it was measured on.
+    pub model_matches: usize,
+    /// The threshold: `verification_px + model_px`, at most [`DEFAULT_MAX_ERROR_PX`].
+    pub max_error_px: f64,
+}
+
+/// The image check's threshold for `rec` and its verified pairs (module docs), or
+/// `None` when no pair of two registered images has verified matches with a
+/// fundamental matrix (a homography's inliers say nothing of an epipolar bound), or
+/// no verified match has both keypoints on one 3D point. `keypoints` as for
+/// [`contradicted_images`].
+pub fn measure_max_error(
+    rec: &Reconstruction,
+    geometries: &[((u32, u32), TwoViewGeometry)],
+    keypoints: &BTreeMap<u32, Keypoints>,
+) -> Result<Option<MeasuredMaxError>, PairCheckError> {
+    let mut bounds = Vec::new();
+    let mut model = Vec::new();
+    for ((a, b), g) in geometries {
+        let (Some(im1), Some(im2)) = (rec.images.get(a), rec.images.get(b)) else {
+            continue;
+        };
+        if g.inlier_matches.is_empty() {
+            continue;
+        }
+        if let (Some(f), TwoViewConfig::Calibrated | TwoViewConfig::Uncalibrated) = (g.f, g.config)
+        {
+            if let (Some(k1), Some(k2)) = (keypoints.get(a), keypoints.get(b)) {
+                let f = Matrix3::from_row_slice(&f);
+                let mut d = Vec::with_capacity(g.inlier_matches.len());
+                for m in &g.inlier_matches {
+                    let (Some(p), Some(q)) = (k1.xy(m[0] as usize), k2.xy(m[1] as usize)) else {
+                        continue;
+                    };
+                    let x1 = Vector2::new(f64::from(p[0]), f64::from(p[1]));
+                    let x2 = Vector2::new(f64::from(q[0]), f64::from(q[1]));
+                    d.push(mean_epipolar_distance_f(&f, &x1, &x2));
+                }
+                if let Some(q) = quantile(&mut d, VERIFICATION_QUANTILE) {
+                    bounds.push(q);
+                }
+            }
+        }
+        let Some((_, distances)) =
+            pair_epipolar_distances(rec, *a, *b, &g.inlier_matches, keypoints)?
+        else {
+            continue;
+        };
+        let point = |im: &crate::colmap::Image, i: u32| {
+            im.points2d.get(i as usize).and_then(|p| p.point3d_id)
+        };
+        model.extend(
+            g.inlier_matches
+                .iter()
+                .zip(&distances)
+                .filter(|(m, _)| {
+                    let p = point(im1, m[0]);
+                    p.is_some() && p == point(im2, m[1])
+                })
+                .map(|(_, d)| *d),
+        );
+    }
+    let (verification_pairs, model_matches) = (bounds.len(), model.len());
+    let (Some(verification_px), Some(model_px)) =
+        (quantile(&mut bounds, 0.5), quantile(&mut model, 0.5))
+    else {
+        return Ok(None);
+    };
+    Ok(Some(MeasuredMaxError {
+        verification_px,
+        verification_pairs,
+        model_px,
+        model_matches,
+        max_error_px: (verification_px + model_px).min(DEFAULT_MAX_ERROR_PX),
+    }))
+}
+
+/// The `q` quantile of the finite values of `v` (the lower one of two), or `None`
+/// when there is none; `v` is reordered.
+fn quantile(v: &mut Vec<f64>, q: f64) -> Option<f64> {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let i = ((v.len() - 1) as f64 * q).floor() as usize;
+    Some(v[i])
+}
 
 /// The counts on one image when it was removed.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -514,6 +644,100 @@ mod tests {
             ..SceneOptions::default()
         })
         .unwrap()
+    }
+
+    /// [`inputs`] with each pair's fundamental matrix from the ground truth, as a
+    /// verification writes it.
+    fn inputs_with_f(
+        scene: &Scene,
+    ) -> (Vec<((u32, u32), TwoViewGeometry)>, BTreeMap<u32, Keypoints>) {
+        let (mut geometries, keypoints) = inputs(scene);
+        for ((a, b), g) in &mut geometries {
+            let f = scene.pair_geometry(*a, *b).unwrap().f;
+            g.f = Some([
+                f[0][0], f[0][1], f[0][2], f[1][0], f[1][1], f[1][2], f[2][0], f[2][1], f[2][2],
+            ]);
+        }
+        (geometries, keypoints)
+    }
+
+    fn noisy_scene(sigma: f64) -> Scene {
+        Scene::generate(&SceneOptions {
+            seed: 5,
+            pixel_noise_std: sigma,
+            ..SceneOptions::default()
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn the_measured_threshold_follows_the_pixel_noise() {
+        // The model term is the distance of noisy keypoints to the exact model's
+        // epipolar lines, linear in the noise: twice the noise, twice the term (up to
+        // sampling). The verification term grows too, over a floor: a fundamental
+        // matrix in pixels cannot model the lens distortion of the scene's cameras.
+        let m = |sigma| {
+            let scene = noisy_scene(sigma);
+            let (geometries, keypoints) = inputs_with_f(&scene);
+            measure_max_error(&scene.reconstruction, &geometries, &keypoints)
+                .unwrap()
+                .expect("pairs with F and tracks")
+        };
+        let (low, high) = (m(0.25), m(0.5));
+        assert!(
+            low.verification_pairs > 10 && low.model_matches > 1000,
+            "{low:?}"
+        );
+        let ratio = high.model_px / low.model_px;
+        assert!((1.8..2.2).contains(&ratio), "{low:?} {high:?}");
+        assert!(
+            high.verification_px > low.verification_px,
+            "{low:?} {high:?}"
+        );
+        assert!(
+            (high.max_error_px - high.verification_px - high.model_px).abs() < 1e-12
+                && high.max_error_px < DEFAULT_MAX_ERROR_PX,
+            "{high:?}"
+        );
+    }
+
+    #[test]
+    fn the_measured_threshold_finds_a_turn_the_fixed_one_lets_pass() {
+        let scene = noisy_scene(0.25);
+        let (geometries, keypoints) = inputs_with_f(&scene);
+        let mut pairs_of: BTreeMap<u32, usize> = BTreeMap::new();
+        for ((a, b), _) in &geometries {
+            *pairs_of.entry(*a).or_default() += 1;
+            *pairs_of.entry(*b).or_default() += 1;
+        }
+        let (&wrong, _) = pairs_of.iter().max_by_key(|(_, n)| **n).unwrap();
+        let exact = measure_max_error(&scene.reconstruction, &geometries, &keypoints)
+            .unwrap()
+            .unwrap();
+        let none = contradicted_images(
+            &scene.reconstruction,
+            &geometries,
+            &keypoints,
+            exact.max_error_px,
+        )
+        .unwrap();
+        assert!(none.is_empty(), "{none:?}");
+        let mut rec = scene.reconstruction.clone();
+        // A tenth of a degree: a few pixels at the aerial focal lengths, within 4 px.
+        turn(&mut rec, wrong, 0.1);
+        let measured = measure_max_error(&rec, &geometries, &keypoints)
+            .unwrap()
+            .unwrap();
+        let removed =
+            contradicted_images(&rec, &geometries, &keypoints, measured.max_error_px).unwrap();
+        assert_eq!(
+            removed.iter().map(|r| r.image_id).collect::<Vec<_>>(),
+            vec![wrong],
+            "{measured:?}"
+        );
+        let fixed =
+            contradicted_images(&rec, &geometries, &keypoints, DEFAULT_MAX_ERROR_PX).unwrap();
+        assert!(fixed.is_empty(), "{fixed:?}");
     }
 
     #[test]

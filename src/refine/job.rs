@@ -4,7 +4,7 @@
 //! on request, the statistics as JSON.
 //!
 //! Before the rounds, the image check ([`super::image_check`], on unless
-//! `image_check_max_error_px` is `None`) removes the images the model's verified pairs
+//! `image_check` is `None`) removes the images the model's verified pairs
 //! contradict; when they are half of the model or more, or fewer than two images are
 //! left, that is an error, and nothing is written.
 //!
@@ -21,8 +21,9 @@ use crate::colmap::model::{read_model, write_model, ModelError, ModelFormat};
 use crate::util::fs::{write_file_atomically, FsError};
 
 use super::image_check::{
-    contradicted_images, remove_images, unsupported_images, RemovalReason, RemovedImage,
-    MIN_OBSERVATIONS, OTHER_OBSERVERS,
+    contradicted_images, measure_max_error, remove_images, unsupported_images, MaxError,
+    MeasuredMaxError, RemovalReason, RemovedImage, DEFAULT_MAX_ERROR_PX, MIN_OBSERVATIONS,
+    OTHER_OBSERVERS,
 };
 use super::inputs::{check_image_sizes, check_inputs, same_path, InputError};
 use super::intrinsics::choose_intrinsics;
@@ -49,9 +50,9 @@ pub struct RefineJobOptions {
     pub intrinsics: IntrinsicsMode,
     /// Patch track refinement before the rounds; none when `None`.
     pub track_refinement: Option<PatchRefineOptions>,
-    /// The image check's largest median epipolar distance (pixels) of an agreeing
-    /// pair; the check is off when `None`.
-    pub image_check_max_error_px: Option<f64>,
+    /// The image check's largest median epipolar distance of an agreeing pair,
+    /// measured or in pixels; the check is off when `None`.
+    pub image_check: Option<MaxError>,
     pub output_format: ModelFormat,
     /// Write the per-round statistics as JSON here.
     pub stats_path: Option<PathBuf>,
@@ -62,7 +63,7 @@ pub struct RefineJobOptions {
 impl RefineJobOptions {
     /// Checks the outputs against the inputs (as COLMAP's `Options::Check`).
     pub fn check(&self) -> Result<(), RefineJobError> {
-        if let Some(e) = self.image_check_max_error_px {
+        if let Some(MaxError::Pixels(e)) = self.image_check {
             if !(e.is_finite() && e > 0.0) {
                 return Err(RefineJobError::BadImageCheckError { value: e });
             }
@@ -167,11 +168,13 @@ pub fn run_refine_job(
     let db = Database::open_read_only(&options.database_path)?;
     let keypoints = check_inputs(&rec, &db, &options.image_path)?;
     let registered = rec.images.len();
-    let mut removed_images = match options.image_check_max_error_px {
-        Some(max_error_px) => {
-            check_images(options, &db, &keypoints, &mut rec, max_error_px, &*progress)?
+    let (mut removed_images, threshold) = match options.image_check {
+        Some(max_error) => {
+            let (removed, px, measured) =
+                check_images(options, &db, &keypoints, &mut rec, max_error, &*progress)?;
+            (removed, Some((px, measured)))
         }
-        None => Vec::new(),
+        None => (Vec::new(), None),
     };
     drop(keypoints);
     drop(db);
@@ -220,7 +223,7 @@ pub fn run_refine_job(
         progress(line)
     })
     .map_err(RefineJobError::Refine)?;
-    if options.image_check_max_error_px.is_some() {
+    if options.image_check.is_some() {
         remove_unsupported(
             options,
             &mut rec,
@@ -231,6 +234,10 @@ pub fn run_refine_job(
     }
     report.intrinsics = decision;
     report.removed_images = removed_images;
+    if let Some((max_error_px, measured)) = threshold {
+        report.image_check_max_error_px = Some(max_error_px);
+        report.image_check_measured = measured;
+    }
     write_model(
         &rec,
         &options.output_path,
@@ -329,16 +336,17 @@ fn remove_under_majority(
 }
 
 /// Runs the image check on `rec` and removes what it finds, one progress line per
-/// removed image. `keypoints` are [`check_inputs`]'s, by the model's image ids; the
-/// verified pairs are read under the database's ids and renamed to the model's.
+/// removed image; returns them with the threshold used (and how it was measured).
+/// `keypoints` are [`check_inputs`]'s, by the model's image ids; the verified pairs
+/// are read under the database's ids and renamed to the model's.
 fn check_images(
     options: &RefineJobOptions,
     db: &Database,
     keypoints: &BTreeMap<u32, Keypoints>,
     rec: &mut crate::colmap::Reconstruction,
-    max_error_px: f64,
+    max_error: MaxError,
     progress: &(dyn Fn(&str) + Send + Sync),
-) -> Result<Vec<RemovedImage>, RefineJobError> {
+) -> Result<(Vec<RemovedImage>, f64, Option<MeasuredMaxError>), RefineJobError> {
     let model_id: BTreeMap<&str, u32> = rec
         .images
         .values()
@@ -355,14 +363,33 @@ fn check_images(
         .into_iter()
         .filter_map(|((a, b), g)| Some(((*to_model.get(&a)?, *to_model.get(&b)?), g)))
         .collect();
-    let removed =
-        contradicted_images(rec, &geometries, &keypoints, max_error_px).map_err(|source| {
-            RefineJobError::ImageCheck {
-                model: options.input_path.clone(),
-                database: options.database_path.clone(),
-                source,
+    let check_error = |source| RefineJobError::ImageCheck {
+        model: options.input_path.clone(),
+        database: options.database_path.clone(),
+        source,
+    };
+    let (max_error_px, measured) = match max_error {
+        MaxError::Pixels(px) => (px, None),
+        MaxError::Measured => {
+            match measure_max_error(rec, &geometries, keypoints).map_err(check_error)? {
+                Some(m) => {
+                    progress(&format!(
+                    "image check: a pair agrees within {:.2} px: the median distance of a verified match to its own pair's geometry, {:.2} px ({} pairs), + the median distance at which the model's poses put the verified matches of its own 3D points, {:.2} px ({} matches)",
+                    m.max_error_px, m.verification_px, m.verification_pairs, m.model_px, m.model_matches
+                ));
+                    (m.max_error_px, Some(m))
+                }
+                None => {
+                    progress(&format!(
+                    "image check: a pair agrees within {DEFAULT_MAX_ERROR_PX} px (no verified pair with a fundamental matrix, or no match on one of the model's 3D points, to measure it on)"
+                ));
+                    (DEFAULT_MAX_ERROR_PX, None)
+                }
             }
-        })?;
+        }
+    };
+    let removed =
+        contradicted_images(rec, &geometries, keypoints, max_error_px).map_err(check_error)?;
     let registered = rec.images.len();
     for r in &removed {
         // A group is named once, on its first image.
@@ -386,14 +413,14 @@ fn check_images(
             )
         };
         progress(&format!(
-            "image check: removed {what}: the model's {whose} {} verified matches of {} pairs (median epipolar distance over {max_error_px} px) and {agree} with {} matches of {} pairs",
+            "image check: removed {what}: the model's {whose} {} verified matches of {} pairs (median epipolar distance over {max_error_px:.2} px) and {agree} with {} matches of {} pairs",
             r.contradicting_matches, r.contradicting_pairs, r.agreeing_matches, r.agreeing_pairs
         ));
     }
     remove_under_majority(
         options, rec, registered, &removed, &removed, "removed", progress,
     )?;
-    Ok(removed)
+    Ok((removed, max_error_px, measured))
 }
 
 fn write_stats(path: &Path, report: &RefineReport, overwrite: bool) -> Result<(), StatsWriteError> {

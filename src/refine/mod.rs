@@ -209,6 +209,10 @@ pub struct RefineReport {
     pub intrinsics: Option<intrinsics::IntrinsicsDecision>,
     /// Images the image check removed before the rounds, in order ([`image_check`]).
     pub removed_images: Vec<image_check::RemovedImage>,
+    /// The image check's threshold (pixels), when it ran.
+    pub image_check_max_error_px: Option<f64>,
+    /// How that threshold was measured, when it was ([`image_check::measure_max_error`]).
+    pub image_check_measured: Option<image_check::MeasuredMaxError>,
 }
 
 impl RefineReport {
@@ -343,5 +347,7 @@ pub fn refine(
         rounds,
         intrinsics: None,
         removed_images: Vec::new(),
+        image_check_max_error_px: None,
+        image_check_measured: None,
     })
 }
