@@ -7,7 +7,10 @@
 #                       incremental or global mapper through pycolmap 4.2.1 on a copy
 #                       of the database (colmap_scripts/pycolmap_mapper.py)
 #   3. tiepoint refine  --input_path WORKSPACE/sparse/N --output_path WORKSPACE/refined
-#                       --stats_path WORKSPACE/refine_stats.json
+#                       --stats_path WORKSPACE/refine_stats.json --image_check_max_error auto
+#      (the image check's threshold measured on the database and the model: the
+#      model is the mapper's, which its bundle adjustment converged, as the measured
+#      threshold assumes; docs/decisions/192-image-check.md)
 #      where sparse/N is the model with the most registered images (ties: the lowest
 #      N; colmap_scripts/largest_model.sh chooses it and the script prints it)
 # then `tiepoint model_stats` of sparse/N and of refined.
@@ -292,7 +295,8 @@ if [[ ${SKIP_REFINE:-0} != 1 ]]; then
     start=$(date +%s.%N)
     if ! "$tiepoint_bin" refine --database_path "$database" --image_path "$images" \
         --input_path "$model" --output_path "$refined" \
-        --stats_path "$workspace/refine_stats.json" >>"$log" 2>&1; then
+        --stats_path "$workspace/refine_stats.json" --image_check_max_error auto \
+        >>"$log" 2>&1; then
         echo "pipeline.sh: tiepoint refine failed; last lines of $log:" >&2
         tail -n 20 "$log" >&2
         exit 2

@@ -444,6 +444,10 @@ pub fn run_refine(ws: &Workspace, tools: &Tools, tp: &TiepointRun, truth: &Truth
         p(&e.path),
         "--output_path".into(),
         p(&refined),
+        // A mapper's model, converged by its bundle adjustment: the measured threshold
+        // holds (decision 192), as in pipeline.sh.
+        "--image_check_max_error".into(),
+        "auto".into(),
     ];
     refined_run
         .commands
