@@ -87,6 +87,7 @@ Examples:
   tiepoint refine --database_path db.db --image_path images --input_path sparse/0 \\
       --output_path refined
   tiepoint refine ... --intrinsics all --track_refinement none --stats_path refine.json
+  tiepoint refine ... --image_check_max_error auto   # a mapper's model, as pipeline.sh
 Exit codes: 0 done; 2 failed (nothing written).")]
 pub struct RefineArgs {
     /// COLMAP database the model was reconstructed from (read only).
