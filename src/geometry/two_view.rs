@@ -110,24 +110,6 @@ pub fn mean_epipolar_distance_px(
     }
 }
 
-/// The mean of the two point-to-epipolar-line distances of a correspondence under a
-/// fundamental matrix `f` in pixels (`x2ᵀ F x1 = 0`); infinity where a line is
-/// undefined. The same measure as [`mean_epipolar_distance_px`], on pixel
-/// coordinates.
-pub fn mean_epipolar_distance_f(f: &Matrix3<f64>, x1: &Vector2<f64>, x2: &Vector2<f64>) -> f64 {
-    let h1 = homogeneous(x1);
-    let h2 = homogeneous(x2);
-    let l2 = f * h1;
-    let l1 = f.transpose() * h2;
-    let r = h2.dot(&l2).abs();
-    let d = 0.5 * (r / l2.x.hypot(l2.y) + r / l1.x.hypot(l1.y));
-    if d.is_finite() {
-        d
-    } else {
-        f64::INFINITY
-    }
-}
-
 /// Which distance decides a fundamental-matrix inlier.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EpipolarDistance {

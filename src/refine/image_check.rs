@@ -66,11 +66,11 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use serde::Serialize;
 
-use nalgebra::{Matrix3, Vector2};
+use nalgebra::{Matrix3, Vector3};
 
 use crate::colmap::database::{Keypoints, TwoViewConfig, TwoViewGeometry};
 use crate::colmap::Reconstruction;
-use crate::geometry::two_view::mean_epipolar_distance_f;
+use crate::geometry::two_view::mean_epipolar_distance_px;
 
 use super::pair_check::{check_pairs, pair_epipolar_distances, PairCheckError};
 
@@ -138,9 +138,10 @@ pub fn measure_max_error(
                     let (Some(p), Some(q)) = (k1.xy(m[0] as usize), k2.xy(m[1] as usize)) else {
                         continue;
                     };
-                    let x1 = Vector2::new(f64::from(p[0]), f64::from(p[1]));
-                    let x2 = Vector2::new(f64::from(q[0]), f64::from(q[1]));
-                    d.push(mean_epipolar_distance_f(&f, &x1, &x2));
+                    // Pixel coordinates under F: the same distance with unit focals.
+                    let x1 = Vector3::new(f64::from(p[0]), f64::from(p[1]), 1.0);
+                    let x2 = Vector3::new(f64::from(q[0]), f64::from(q[1]), 1.0);
+                    d.push(mean_epipolar_distance_px(&f, &x1, &x2, (1.0, 1.0)));
                 }
                 if let Some(q) = quantile(&mut d, VERIFICATION_QUANTILE) {
                     bounds.push(q);
